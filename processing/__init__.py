@@ -1,0 +1,1 @@
+"""BuildScan's processing core: plain functions over numpy arrays, no Qt, no pyvista."""
