@@ -251,6 +251,14 @@ class PointCloud:
         return self.replace(points=self.points + (self.shift - shift), shift=shift)
 
 
+def as_points(data: PointCloud | np.ndarray) -> np.ndarray:
+    """The (N, 3) float64 local coordinates of a cloud, or an array checked to be (N, 3)."""
+    points = data.points if isinstance(data, PointCloud) else np.asarray(data, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise InvalidCloudError(f"Points must be an (N, 3) array, got shape {points.shape}.")
+    return points
+
+
 def validate_points(cloud: PointCloud, operation: str, minimum: int = 1) -> None:
     """Raise :class:`InvalidCloudError` unless ``cloud`` has ``minimum`` finite points."""
     if len(cloud) < minimum:
