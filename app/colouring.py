@@ -1,0 +1,78 @@
+"""Qt-free helpers that turn layer fields into display colours and class statistics."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Colouring modes that are not field names.
+HEIGHT_MODE = "@height"
+
+_LUT_LIMIT = 1 << 16
+
+
+def class_counts(labels: np.ndarray) -> dict[int, int]:
+    """Number of points per class code, in ascending code order."""
+    labels = np.asarray(labels)
+    if not len(labels):
+        return {}
+    if labels.dtype.kind in "iu" and labels.min() >= 0 and labels.max() < _LUT_LIMIT:
+        counts = np.bincount(labels.astype(np.int64, copy=False))
+        codes = np.flatnonzero(counts)
+        return {int(c): int(counts[c]) for c in codes}
+    codes, counts = np.unique(labels, return_counts=True)
+    return {int(c): int(n) for c, n in zip(codes, counts, strict=True)}
+
+
+def class_rgb(labels: np.ndarray, colours: dict[int, tuple[int, int, int]]) -> np.ndarray:
+    """(N, 3) uint8 colours of ``labels`` from ``colours`` (unknown codes grey)."""
+    labels = np.asarray(labels)
+    grey = np.array([128, 128, 128], dtype=np.uint8)
+    if not len(labels):
+        return np.zeros((0, 3), dtype=np.uint8)
+    if labels.dtype.kind in "iu" and labels.min() >= 0 and labels.max() < _LUT_LIMIT:
+        lut = np.tile(grey, (int(labels.max()) + 1, 1))
+        for code, rgb in colours.items():
+            if 0 <= code < len(lut):
+                lut[code] = rgb
+        return lut[labels.astype(np.int64, copy=False)]
+    codes, inverse = np.unique(labels, return_inverse=True)
+    lut = np.array([colours.get(int(c), tuple(grey)) for c in codes], dtype=np.uint8)
+    return lut[inverse]
+
+
+def visible_class_mask(labels: np.ndarray, hidden: set[int] | frozenset[int]) -> np.ndarray | None:
+    """Boolean mask of points whose class is not hidden; None when nothing is hidden."""
+    if not hidden:
+        return None
+    return ~np.isin(np.asarray(labels), np.fromiter(hidden, dtype=np.int64))
+
+
+def rgb_to_uint8(rgb: np.ndarray) -> np.ndarray:
+    """Colours as uint8: 16-bit LAS colours are scaled down, floats in [0, 1] scaled up."""
+    rgb = np.asarray(rgb)
+    if rgb.dtype == np.uint8:
+        return rgb
+    if rgb.dtype.kind == "f":
+        top = float(np.nanmax(rgb)) if rgb.size else 1.0
+        scale = 255.0 if top <= 1.0 else (255.0 / 65535.0 if top > 255 else 1.0)
+        return np.clip(rgb * scale, 0, 255).astype(np.uint8)
+    top = int(rgb.max()) if rgb.size else 0
+    if top > 255:
+        return (rgb.astype(np.uint32) >> 8).astype(np.uint8)
+    return rgb.astype(np.uint8)
+
+
+def robust_range(values: np.ndarray) -> tuple[float, float]:
+    """The 1st-99th percentile range of finite values: one stray return must not wash out the map."""
+    values = np.asarray(values, dtype=np.float64)
+    finite = values[np.isfinite(values)]
+    if not len(finite):
+        return 0.0, 1.0
+    if len(finite) > 200_000:
+        finite = finite[:: len(finite) // 200_000]
+    lo, hi = np.percentile(finite, [1.0, 99.0])
+    if hi <= lo:
+        lo, hi = float(finite.min()), float(finite.max())
+    if hi <= lo:
+        hi = lo + 1.0
+    return float(lo), float(hi)

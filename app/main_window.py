@@ -1,0 +1,619 @@
+"""BuildScan's main window: viewport, docks, menus, toolbar and status bar.
+
+The window wires the panels to the session state and the controller, and
+redraws the viewport from the state. Methods run on the GUI thread.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import QSize, Qt, Signal
+from PySide6.QtGui import QAction, QIcon, QKeySequence
+from PySide6.QtWidgets import (
+    QDockWidget,
+    QFileDialog,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QProgressBar,
+    QPushButton,
+    QScrollArea,
+    QToolBar,
+    QWidget,
+)
+
+from app.colouring import HEIGHT_MODE, class_counts, rgb_to_uint8, robust_range
+from app.controller import Controller, PreviewResult
+from app.settings import AppSettings
+from app.state import BUILDING_CLASS_FIELD, SessionState
+from processing.cloud import INTENSITY, RGB
+from widgets.layers_panel import LayersPanel, format_shift
+from widgets.legend_panel import LegendPanel
+from widgets.preprocess_panel import PreprocessPanel
+from widgets.ransac_panel import RansacPanel
+from widgets.viewport import PREVIEW_KEY, Viewport
+
+REPO = Path(__file__).resolve().parents[1]
+ICON_PATH = REPO / "resources" / "icons" / "buildscan.svg"
+PROJECT_FILTER = "BuildScan project folder"
+
+
+class MainWindow(QMainWindow):
+    """The BuildScan window. ``last_error`` holds the last (title, message) shown to the user.
+
+    ``preview_drawn`` fires with the latency (ms, slider move to image) each time a
+    live preview is on screen. Methods run on the GUI thread.
+    """
+
+    preview_drawn = Signal(float)
+
+    def __init__(
+        self,
+        settings: AppSettings | None = None,
+        *,
+        off_screen: bool | None = None,
+        parent: QWidget | None = None,
+    ) -> None:
+        super().__init__(parent)
+        self.setObjectName("main_window")
+        self.setWindowTitle("BuildScan")
+        if ICON_PATH.is_file():
+            self.setWindowIcon(QIcon(str(ICON_PATH)))
+        self.settings = settings or AppSettings()
+        self.state = SessionState(self, remembered_colour=self.settings.class_colour)
+        self.state.set_point_size(self.settings.point_size(2.0))
+        self.state.load_parameters(self.settings.parameters())
+        self.controller = Controller(self.state, self.settings, self)
+        self.last_error: tuple[str, str] | None = None
+        self.message_box: QMessageBox | None = None
+        self._display_cache: dict[int, tuple[int, np.ndarray]] = {}
+        self._closed = False
+
+        self.viewport = Viewport(self, off_screen=off_screen)
+        self.viewport.set_point_size(self.state.point_size)
+        self.setCentralWidget(self.viewport)
+        self.setAcceptDrops(True)
+
+        self.layers_panel = LayersPanel(self.state)
+        self.preprocess_panel = PreprocessPanel(self.state)
+        self.ransac_panel = RansacPanel(self.state)
+        self.legend_panel = LegendPanel(self.state, remember_colour=self.settings.set_class_colour)
+        self.dock_layers = self._dock("Layers", "dock_layers", self.layers_panel, Qt.DockWidgetArea.LeftDockWidgetArea)
+        self.dock_preprocess = self._dock(
+            "Preprocess", "dock_preprocess", self.preprocess_panel, Qt.DockWidgetArea.LeftDockWidgetArea
+        )
+        self.dock_ransac = self._dock(
+            "RANSAC segmentation", "dock_ransac", self.ransac_panel, Qt.DockWidgetArea.RightDockWidgetArea
+        )
+        self.dock_legend = self._dock("Class legend", "dock_legend", self.legend_panel, Qt.DockWidgetArea.RightDockWidgetArea)
+        self.resizeDocks([self.dock_layers, self.dock_ransac], [300, 360], Qt.Orientation.Horizontal)
+        self.resizeDocks([self.dock_layers, self.dock_preprocess], [330, 420], Qt.Orientation.Vertical)
+        self.resizeDocks([self.dock_ransac, self.dock_legend], [430, 320], Qt.Orientation.Vertical)
+
+        self._build_status_bar()
+        self._build_actions()
+        self._build_menus()
+        self._build_toolbar()
+        self._connect()
+        self._restore_window()
+        self._update_status()
+        self._set_busy(False)
+
+    # construction -----------------------------------------------------------------
+    def _dock(self, title: str, name: str, widget: QWidget, area) -> QDockWidget:
+        dock = QDockWidget(title, self)
+        dock.setObjectName(name)
+        scroll = QScrollArea()
+        scroll.setWidgetResizable(True)
+        scroll.setFrameShape(QScrollArea.Shape.NoFrame)
+        scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
+        scroll.setWidget(widget)
+        dock.setWidget(scroll)
+        dock.setMinimumWidth(280)
+        self.addDockWidget(area, dock)
+        return dock
+
+    def _build_status_bar(self) -> None:
+        bar = self.statusBar()
+        self.label_counts = QLabel("", objectName="label_counts")
+        self.label_status_shift = QLabel("", objectName="label_status_shift")
+        self.label_status_shift.setToolTip(self.layers_panel.label_shift.toolTip())
+        self.progress_job = QProgressBar(objectName="progress_job")
+        self.progress_job.setRange(0, 1000)
+        self.progress_job.setMaximumWidth(220)
+        self.progress_job.setTextVisible(True)
+        self.button_cancel = QPushButton("Cancel", objectName="button_cancel")
+        self.button_cancel.setToolTip("Stop the running job (Esc); nothing is added.")
+        self.button_cancel.clicked.connect(self.controller.cancel_jobs)
+        bar.addPermanentWidget(self.label_counts)
+        bar.addPermanentWidget(self.label_status_shift)
+        bar.addPermanentWidget(self.progress_job)
+        bar.addPermanentWidget(self.button_cancel)
+
+    def _action(self, text: str, name: str, slot, shortcut=None, tip: str = "", icon: str = "") -> QAction:
+        action = QAction(text, self)
+        action.setObjectName(name)
+        if shortcut is not None:
+            shortcuts = shortcut if isinstance(shortcut, list) else [shortcut]
+            action.setShortcuts([QKeySequence(s) for s in shortcuts])
+        if tip:
+            action.setStatusTip(tip)
+            action.setToolTip(tip)
+        if icon:
+            action.setIcon(self.style().standardIcon(getattr(self.style().StandardPixmap, icon)))
+        action.triggered.connect(lambda _=False: slot())
+        self.addAction(action)
+        return action
+
+    def _build_actions(self) -> None:
+        a = self._action
+        self.action_open = a("&Open scan…", "action_open", self.open_dialog, QKeySequence.StandardKey.Open,
+                             "Open point-cloud files", "SP_DialogOpenButton")
+        self.action_open_project = a("Open &project…", "action_open_project", self.open_project_dialog,
+                                     "Ctrl+Shift+O", "Open a BuildScan project folder", "SP_DirOpenIcon")
+        self.action_save_project = a("&Save project", "action_save_project", self.save_project, "Ctrl+S",
+                                     "Save layers, parameters and colours to a project folder", "SP_DialogSaveButton")
+        self.action_save_project_as = a("Save project &as…", "action_save_project_as", self.save_project_as_dialog,
+                                        "Ctrl+Shift+S", "Save the project to a new folder")
+        self.action_export_layer = a("&Export layer…", "action_export_layer", self.export_dialog, "Ctrl+E",
+                                     "Write the current layer (with its classes) to a file", "SP_ArrowDown")
+        self.action_export_screenshot = a("Export screens&hot…", "action_export_screenshot",
+                                          self.screenshot_dialog, "Ctrl+Shift+P", "Save the 3-D view as PNG")
+        self.action_quit = a("&Quit", "action_quit", self.close, QKeySequence.StandardKey.Quit)
+        self.action_undo = self.controller.undo_stack.createUndoAction(self, "&Undo")
+        self.action_undo.setObjectName("action_undo")
+        self.action_undo.setShortcuts([QKeySequence("Ctrl+Z")])
+        self.action_undo.setIcon(self.style().standardIcon(self.style().StandardPixmap.SP_ArrowBack))
+        self.action_redo = self.controller.undo_stack.createRedoAction(self, "&Redo")
+        self.action_redo.setObjectName("action_redo")
+        self.action_redo.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
+        self.action_redo.setIcon(self.style().standardIcon(self.style().StandardPixmap.SP_ArrowForward))
+        self.addAction(self.action_undo)
+        self.addAction(self.action_redo)
+        self.action_remove_layer = a("Remove layer", "action_remove_layer", self._remove_current_layer,
+                                     QKeySequence.StandardKey.Delete, "Remove the current layer (undoable)")
+        self.action_run_segmentation = a("Run segmentation", "action_run_segmentation",
+                                         self.controller.run_segmentation, "F5",
+                                         "Segment the current layer into floor, walls, columns and roof",
+                                         "SP_MediaPlay")
+        self.action_suggest = a("Suggest thresholds", "action_suggest", self.controller.suggest_thresholds,
+                                None, "Estimate thresholds from the current layer")
+        self.action_cancel = a("Cancel job", "action_cancel", self.controller.cancel_jobs, "Esc",
+                               "Stop the running job", "SP_BrowserStop")
+        self.action_reset_view = a("&Reset view", "action_reset_view", self.viewport.reset_camera, "R",
+                                   "Fit the view to the clouds", "SP_BrowserReload")
+        self.action_point_size_up = a("Larger points", "action_point_size_up",
+                                      lambda: self.state.set_point_size(self.state.point_size + 1), ["+", "="])
+        self.action_point_size_down = a("Smaller points", "action_point_size_down",
+                                        lambda: self.state.set_point_size(self.state.point_size - 1), ["-"])
+        self.action_about = a("&About BuildScan", "action_about", self.show_about)
+        self.action_shortcuts = a("&Keyboard shortcuts", "action_shortcuts", self.show_shortcuts, "F1")
+
+    def _build_menus(self) -> None:
+        menu = self.menuBar()
+        file_menu = menu.addMenu("&File")
+        file_menu.addAction(self.action_open)
+        self.menu_recent = file_menu.addMenu("Open &recent")
+        self.menu_recent.setObjectName("menu_recent")
+        file_menu.addSeparator()
+        file_menu.addAction(self.action_open_project)
+        file_menu.addAction(self.action_save_project)
+        file_menu.addAction(self.action_save_project_as)
+        file_menu.addSeparator()
+        file_menu.addAction(self.action_export_layer)
+        file_menu.addAction(self.action_export_screenshot)
+        file_menu.addSeparator()
+        file_menu.addAction(self.action_quit)
+        edit_menu = menu.addMenu("&Edit")
+        edit_menu.addAction(self.action_undo)
+        edit_menu.addAction(self.action_redo)
+        edit_menu.addSeparator()
+        edit_menu.addAction(self.action_remove_layer)
+        edit_menu.addSeparator()
+        edit_menu.addAction(self.action_suggest)
+        edit_menu.addAction(self.action_run_segmentation)
+        edit_menu.addAction(self.action_cancel)
+        view_menu = menu.addMenu("&View")
+        view_menu.addAction(self.action_reset_view)
+        view_menu.addAction(self.action_point_size_up)
+        view_menu.addAction(self.action_point_size_down)
+        view_menu.addSeparator()
+        for dock in (self.dock_layers, self.dock_preprocess, self.dock_ransac, self.dock_legend):
+            view_menu.addAction(dock.toggleViewAction())
+        help_menu = menu.addMenu("&Help")
+        help_menu.addAction(self.action_shortcuts)
+        help_menu.addAction(self.action_about)
+        self._rebuild_recent_menu(self.settings.recent_files())
+
+    def _build_toolbar(self) -> None:
+        toolbar = QToolBar("Main", self)
+        toolbar.setObjectName("toolbar_main")
+        toolbar.setIconSize(QSize(20, 20))
+        toolbar.setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonTextBesideIcon)
+        for action in (self.action_open, self.action_save_project, self.action_export_layer):
+            toolbar.addAction(action)
+        toolbar.addSeparator()
+        toolbar.addAction(self.action_undo)
+        toolbar.addAction(self.action_redo)
+        toolbar.addSeparator()
+        toolbar.addAction(self.action_run_segmentation)
+        toolbar.addAction(self.action_reset_view)
+        for action in (self.action_undo, self.action_redo):
+            # Their text names the command ("Undo Segment 'temple'"): too long for a toolbar.
+            toolbar.widgetForAction(action).setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonIconOnly)
+        self.addToolBar(Qt.ToolBarArea.TopToolBarArea, toolbar)
+        self.toolbar = toolbar
+
+    def _connect(self) -> None:
+        s, c = self.state, self.controller
+        s.layer_added.connect(self._on_layer_added)
+        s.layer_removed.connect(self._on_layer_removed)
+        s.layer_changed.connect(self._draw_layer)
+        s.layer_visibility_changed.connect(self._on_layer_visibility_changed)
+        s.colouring_changed.connect(self._draw_layer)
+        s.current_layer_changed.connect(self._on_current_layer_changed)
+        s.point_size_changed.connect(self._on_point_size_changed)
+        s.class_colours_changed.connect(self._on_classes_changed)
+        s.class_visibility_changed.connect(self._on_classes_changed)
+        s.parameters_changed.connect(self._on_parameters_changed)
+        c.error_raised.connect(self.show_error)
+        c.status_message.connect(lambda text, ms: self.statusBar().showMessage(text, ms))
+        c.job_started.connect(self._on_job_started)
+        c.job_progress.connect(self._on_job_progress)
+        c.workers.busy_changed.connect(self._set_busy)
+        c.preview_ready.connect(self._on_preview_ready)
+        c.preview_cleared.connect(self._on_preview_cleared)
+        c.recent_files_changed.connect(self._rebuild_recent_menu)
+        c.project_folder_changed.connect(self._on_project_folder_changed)
+        self.layers_panel.remove_requested.connect(c.remove_layer)
+        self.preprocess_panel.run_requested.connect(c.run_preprocess)
+        self.ransac_panel.suggest_requested.connect(c.suggest_thresholds)
+        self.ransac_panel.run_requested.connect(c.run_segmentation)
+        c.undo_stack.cleanChanged.connect(lambda _clean: self._update_title())
+
+    def _restore_window(self) -> None:
+        geometry = self.settings.geometry()
+        if geometry is not None:
+            self.restoreGeometry(geometry)
+        else:
+            self.resize(1500, 920)
+        window_state = self.settings.window_state()
+        if window_state is not None:
+            self.restoreState(window_state)
+
+    # drawing ----------------------------------------------------------------------
+    def display_points(self, layer_id: int) -> np.ndarray:
+        """The points of a layer that are drawn (a fixed subset of big layers)."""
+        layer = self.state.layer(layer_id)
+        cached = self._display_cache.get(layer_id)
+        if cached is not None and cached[0] == id(layer.cloud.points):
+            return cached[1]
+        points = layer.cloud.points
+        if layer.display_index is not None:
+            points = np.ascontiguousarray(points[layer.display_index])
+        self._display_cache[layer_id] = (id(layer.cloud.points), points)
+        return points
+
+    def _display_field(self, layer_id: int, name: str) -> np.ndarray:
+        layer = self.state.layer(layer_id)
+        values = layer.cloud.fields[name]
+        return values if layer.display_index is None else values[layer.display_index]
+
+    def _draw_layer(self, layer_id: int) -> None:
+        if self._closed or not self.state.has_layer(layer_id):
+            return
+        layer = self.state.layer(layer_id)
+        points = self.display_points(layer_id)
+        visible = layer.visible and not self._previewing(layer_id)
+        mode = layer.colour_by
+        cloud = layer.cloud
+        if mode in cloud.label_field_names():
+            labels = np.asarray(self._display_field(layer_id, mode))
+            codes = class_counts(labels) if len(labels) else {}
+            colours = self.state.class_colours(mode, codes.keys())
+            self.viewport.show_classes(
+                layer_id, points, labels, colours, hidden=self.state.hidden_classes(mode), visible=visible
+            )
+        elif mode == RGB and RGB in cloud.fields:
+            self.viewport.show_cloud(layer_id, points, rgb=rgb_to_uint8(self._display_field(layer_id, RGB)),
+                                     visible=visible)
+        else:
+            if mode == HEIGHT_MODE or mode not in cloud.fields:
+                scalars, title = points[:, 2], "Height z (m)"
+            else:
+                scalars = np.asarray(self._display_field(layer_id, mode), dtype=np.float64)
+                title = "Intensity" if mode == INTENSITY else mode
+            cmap = "viridis" if mode == HEIGHT_MODE else "cividis"
+            self.viewport.show_cloud(layer_id, points, scalars=scalars, scalar_title=title, cmap=cmap,
+                                     clim=robust_range(scalars), visible=visible)
+        self._update_scalar_bar()
+        self._update_status()
+
+    def _update_scalar_bar(self) -> None:
+        current = self.state.current_id
+        if self._previewing(current) or not self.viewport.has_cloud(current):
+            self.viewport.set_scalar_bar(None)
+        else:
+            self.viewport.set_scalar_bar(current)
+
+    def _previewing(self, layer_id: int) -> bool:
+        preview = self.controller.preview
+        return preview is not None and preview.layer_id == layer_id
+
+    def _on_layer_added(self, layer_id: int) -> None:
+        self._draw_layer(layer_id)
+        layer = self.state.layer(layer_id)
+        if layer.display_index is not None:
+            self.statusBar().showMessage(
+                f"{layer.name}: showing a random {layer.n_displayed:,} of {layer.n_points:,} points "
+                "to keep the view fluid; every point is processed and exported.",
+                10000,
+            )
+        if len(self.state.layers) == 1:
+            self.viewport.reset_camera()
+
+    def _on_layer_removed(self, layer_id: int) -> None:
+        self._display_cache.pop(layer_id, None)
+        self.viewport.remove(layer_id)
+        self._update_status()
+
+    def _on_layer_visibility_changed(self, layer_id: int, visible: bool) -> None:
+        self.viewport.set_visible(layer_id, visible and not self._previewing(layer_id))
+        self._update_scalar_bar()
+        self._update_status()
+
+    def _on_current_layer_changed(self, _layer_id: int) -> None:
+        self._update_scalar_bar()
+        self._update_status()
+
+    def _on_point_size_changed(self, size: float) -> None:
+        self.viewport.set_point_size(size)
+        self.settings.set_point_size(size)
+
+    def _on_classes_changed(self, field_name: str) -> None:
+        for layer in self.state.layers:
+            if layer.colour_by == field_name:
+                self._draw_layer(layer.id)
+        if self.controller.preview is not None and field_name == BUILDING_CLASS_FIELD:
+            self._draw_preview(self.controller.preview, emit=False)
+
+    def _on_parameters_changed(self, _section: str) -> None:
+        self.settings.set_parameters(self.state.all_parameters())
+
+    # preview ----------------------------------------------------------------------
+    def _draw_preview(self, preview: PreviewResult, *, emit: bool = True) -> None:
+        codes = class_counts(preview.labels)
+        colours = self.state.class_colours(BUILDING_CLASS_FIELD, codes.keys())
+        self.viewport.show_classes(
+            PREVIEW_KEY,
+            preview.points,
+            preview.labels,
+            colours,
+            hidden=self.state.hidden_classes(BUILDING_CLASS_FIELD),
+            point_size=max(self.state.point_size + 1.0, 3.0),
+        )
+        self.viewport.set_visible(preview.layer_id, False)
+        self.viewport.set_scalar_bar(None)
+        self.viewport.render_now()
+        latency = 1000.0 * (time.perf_counter() - preview.requested_at)
+        shares = ", ".join(
+            f"{self.state.class_name(BUILDING_CLASS_FIELD, c)} {100.0 * n / max(len(preview.labels), 1):.0f}%"
+            for c, n in sorted(codes.items(), key=lambda kv: -kv[1])[:4]
+        )
+        self.ransac_panel.set_preview_text(
+            f"Preview of {len(preview.points):,} points: {preview.n_planes} planes — {shares}. "
+            f"({preview.compute_ms:.0f} ms)"
+        )
+        if emit:
+            self.preview_drawn.emit(latency)
+
+    def _on_preview_ready(self, preview: PreviewResult) -> None:
+        if not self._closed:
+            self._draw_preview(preview)
+
+    def _on_preview_cleared(self) -> None:
+        if self._closed:
+            return
+        self.viewport.remove(PREVIEW_KEY)
+        for layer in self.state.layers:
+            self.viewport.set_visible(layer.id, layer.visible)
+        self._update_scalar_bar()
+        self.ransac_panel.set_preview_text("")
+
+    # status -----------------------------------------------------------------------
+    def _update_status(self) -> None:
+        layers = self.state.layers
+        layer = self.state.current_layer
+        if layer is None:
+            self.label_counts.setText("No layers")
+        else:
+            shown = sum(self.viewport.n_points_shown(lay.id) for lay in layers if lay.visible)
+            self.label_counts.setText(
+                f"{len(layers)} layer{'s' if len(layers) != 1 else ''} · {layer.name}: "
+                f"{layer.n_points:,} pts · {shown:,} drawn"
+            )
+        self.label_status_shift.setText(format_shift(self.state.shift))
+
+    def _update_title(self) -> None:
+        if self._closed:
+            return
+        folder = self.controller.project_folder
+        name = folder.name if folder is not None else "untitled"
+        dirty = "" if self.controller.undo_stack.isClean() else " •"
+        self.setWindowTitle(f"BuildScan — {name}{dirty}")
+
+    def _on_project_folder_changed(self, _folder: str) -> None:
+        self._update_title()
+
+    def _on_job_started(self, name: str) -> None:
+        self.progress_job.setValue(0)
+        self.progress_job.setFormat(f"{name} %p%")
+        self.statusBar().showMessage(f"{name}…")
+
+    def _on_job_progress(self, fraction: float, message: str) -> None:
+        self.progress_job.setValue(int(round(fraction * 1000)))
+        if message:
+            self.statusBar().showMessage(message)
+
+    def _set_busy(self, busy: bool) -> None:
+        self.progress_job.setVisible(busy)
+        self.button_cancel.setVisible(busy)
+        self.button_cancel.setEnabled(busy)
+        self.action_cancel.setEnabled(busy)
+        self.action_run_segmentation.setEnabled(not busy)
+        self.ransac_panel.set_busy(busy)
+        self.preprocess_panel.set_busy(busy)
+        if not busy:
+            self.progress_job.setValue(0)
+            self._update_status()
+
+    def show_error(self, title: str, message: str, details: str = "") -> None:
+        """Show an error without blocking (``open()``), and keep it in ``last_error``."""
+        self.last_error = (title, message)
+        self.statusBar().showMessage(message, 10000)
+        if self._closed:
+            return
+        box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
+        box.setObjectName("message_error")
+        if details:
+            box.setDetailedText(details)
+        self.message_box = box
+        box.open()
+
+    # file actions -----------------------------------------------------------------
+    def open_files(self, paths) -> None:
+        self.controller.open_files([Path(p) for p in paths])
+
+    def open_dialog(self) -> None:
+        from processing.io import open_dialog_filter
+
+        paths, _ = QFileDialog.getOpenFileNames(
+            self, "Open point clouds", self.settings.last_folder(), open_dialog_filter()
+        )
+        if paths:
+            self.open_files(paths)
+
+    def _rebuild_recent_menu(self, files: list) -> None:
+        self.menu_recent.clear()
+        for path in files:
+            action = self.menu_recent.addAction(Path(path).name)
+            action.setToolTip(str(path))
+            action.setStatusTip(str(path))
+            action.triggered.connect(lambda _=False, p=path: self.open_files([p]))
+        if files:
+            self.menu_recent.addSeparator()
+            clear = self.menu_recent.addAction("Clear list")
+            clear.triggered.connect(self._clear_recent)
+        self.menu_recent.setEnabled(bool(files))
+
+    def _clear_recent(self) -> None:
+        self.settings.clear_recent_files()
+        self._rebuild_recent_menu([])
+
+    def export_dialog(self) -> None:
+        from processing.io import save_dialog_filter
+
+        layer = self.state.current_layer
+        if layer is None:
+            self.statusBar().showMessage("No layer to export.", 4000)
+            return
+        suggested = str(Path(self.settings.last_folder()) / f"{layer.name.replace(' · ', '_').replace(' ', '_')}.laz")
+        path, _ = QFileDialog.getSaveFileName(self, "Export layer", suggested, save_dialog_filter())
+        if path:
+            self.controller.export_layer(layer.id, path)
+
+    def save_project(self) -> None:
+        if self.controller.project_folder is None:
+            self.save_project_as_dialog()
+        else:
+            self.controller.save_project(self.controller.project_folder)
+
+    def save_project_as_dialog(self) -> None:
+        folder = QFileDialog.getExistingDirectory(self, "Save project to folder", self.settings.last_folder())
+        if folder:
+            self.controller.save_project(folder)
+
+    def open_project_dialog(self) -> None:
+        folder = QFileDialog.getExistingDirectory(self, "Open project folder", self.settings.last_folder())
+        if folder:
+            self.controller.open_project(folder)
+
+    def screenshot_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(
+            self, "Export screenshot", str(Path(self.settings.last_folder()) / "buildscan.png"), "PNG image (*.png)"
+        )
+        if path:
+            self.export_screenshot(path)
+
+    def export_screenshot(self, path) -> Path:
+        path = Path(path)
+        if path.suffix.lower() != ".png":
+            path = path.with_suffix(".png")
+        try:
+            self.viewport.screenshot(path)
+        except OSError as error:
+            self.show_error("BuildScan", f"Cannot write the screenshot {path}: {error}")
+        else:
+            self.statusBar().showMessage(f"Saved screenshot {path.name}.", 5000)
+        return path
+
+    def _remove_current_layer(self) -> None:
+        if self.state.current_layer is not None:
+            self.controller.remove_layer(self.state.current_id)
+
+    def show_about(self) -> None:
+        box = QMessageBox(QMessageBox.Icon.Information, "About BuildScan",
+                          "<b>BuildScan</b> — point-cloud workbench for buildings.<br>"
+                          "RANSAC planes and height bands split a scan into floor, walls, "
+                          "columns and roof.", QMessageBox.StandardButton.Ok, self)
+        self.message_box = box
+        box.open()
+
+    def show_shortcuts(self) -> None:
+        rows = [
+            ("Ctrl+O", "Open scan"), ("Ctrl+Shift+O", "Open project"), ("Ctrl+S", "Save project"),
+            ("Ctrl+Shift+S", "Save project as"), ("Ctrl+E", "Export layer"), ("Ctrl+Z", "Undo"),
+            ("Ctrl+Shift+Z / Ctrl+Y", "Redo"), ("F5", "Run segmentation"), ("Esc", "Cancel job"),
+            ("R", "Reset view"), ("+ / −", "Point size"), ("Delete", "Remove layer"),
+        ]
+        text = "<table>" + "".join(f"<tr><td><b>{k}</b>&nbsp;&nbsp;</td><td>{v}</td></tr>" for k, v in rows)
+        box = QMessageBox(QMessageBox.Icon.NoIcon, "Keyboard shortcuts", text + "</table>",
+                          QMessageBox.StandardButton.Ok, self)
+        self.message_box = box
+        box.open()
+
+    # drag and drop ----------------------------------------------------------------
+    def dragEnterEvent(self, event) -> None:  # noqa: N802
+        if event.mimeData().hasUrls() and any(u.isLocalFile() for u in event.mimeData().urls()):
+            event.acceptProposedAction()
+        else:
+            event.ignore()
+
+    def dragMoveEvent(self, event) -> None:  # noqa: N802
+        self.dragEnterEvent(event)
+
+    def dropEvent(self, event) -> None:  # noqa: N802
+        paths = [Path(u.toLocalFile()) for u in event.mimeData().urls() if u.isLocalFile()]
+        projects = [p for p in paths if p.is_dir()]
+        files = [p for p in paths if not p.is_dir()]
+        if files:
+            self.open_files(files)
+        for folder in projects[:1]:
+            self.controller.open_project(folder)
+        event.acceptProposedAction()
+
+    # life cycle -------------------------------------------------------------------
+    def closeEvent(self, event) -> None:  # noqa: N802
+        if not self._closed:
+            self._closed = True
+            self.settings.set_window(self.saveGeometry(), self.saveState())
+            self.settings.set_parameters(self.state.all_parameters())
+            self.settings.sync()
+            self.controller.shutdown()
+            if self.message_box is not None:
+                self.message_box.close()
+            self.viewport.close()
+        super().closeEvent(event)

@@ -1,0 +1,129 @@
+"""What BuildScan remembers between runs (QSettings, INI format).
+
+Everything goes through :class:`AppSettings`, which always uses the INI format
+in the user scope, so tests redirect it with ``QSettings.setPath`` (or pass an
+explicit file) and never touch the user's real settings.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from PySide6.QtCore import QByteArray, QSettings
+
+ORGANISATION = "BuildScan"
+APPLICATION = "BuildScan"
+MAX_RECENT_FILES = 10
+
+
+def _hex(rgb: tuple[int, int, int]) -> str:
+    return "#{:02x}{:02x}{:02x}".format(*(int(c) for c in rgb))
+
+
+def _parse_hex(text: str) -> tuple[int, int, int] | None:
+    text = str(text).strip().lstrip("#")
+    if len(text) != 6:
+        return None
+    try:
+        return int(text[0:2], 16), int(text[2:4], 16), int(text[4:6], 16)
+    except ValueError:
+        return None
+
+
+class AppSettings:
+    """Typed access to the window geometry, folders, recent files, parameters and colours.
+
+    Parameters
+    ----------
+    path
+        An INI file to use instead of the per-user default (tests, portable installs).
+    """
+
+    def __init__(self, path: str | Path | None = None) -> None:
+        if path is None:
+            self._qsettings = QSettings(
+                QSettings.Format.IniFormat, QSettings.Scope.UserScope, ORGANISATION, APPLICATION
+            )
+        else:
+            self._qsettings = QSettings(str(path), QSettings.Format.IniFormat)
+
+    @property
+    def file_name(self) -> str:
+        return self._qsettings.fileName()
+
+    def sync(self) -> None:
+        self._qsettings.sync()
+
+    # window -------------------------------------------------------------------------
+    def geometry(self) -> QByteArray | None:
+        value = self._qsettings.value("window/geometry")
+        return value if isinstance(value, QByteArray) else None
+
+    def window_state(self) -> QByteArray | None:
+        value = self._qsettings.value("window/state")
+        return value if isinstance(value, QByteArray) else None
+
+    def set_window(self, geometry: QByteArray, state: QByteArray) -> None:
+        self._qsettings.setValue("window/geometry", geometry)
+        self._qsettings.setValue("window/state", state)
+
+    # folders and files ------------------------------------------------------------
+    def last_folder(self) -> str:
+        return str(self._qsettings.value("files/last_folder", str(Path.home())))
+
+    def set_last_folder(self, folder: str | Path) -> None:
+        self._qsettings.setValue("files/last_folder", str(folder))
+
+    def recent_files(self) -> list[str]:
+        text = self._qsettings.value("files/recent", "[]")
+        try:
+            files = json.loads(str(text))
+        except json.JSONDecodeError:
+            return []
+        return [str(f) for f in files if isinstance(f, str)][:MAX_RECENT_FILES]
+
+    def add_recent_file(self, path: str | Path) -> list[str]:
+        path = str(Path(path).resolve())
+        files = [path] + [f for f in self.recent_files() if f != path]
+        files = files[:MAX_RECENT_FILES]
+        self._qsettings.setValue("files/recent", json.dumps(files))
+        return files
+
+    def clear_recent_files(self) -> None:
+        self._qsettings.setValue("files/recent", "[]")
+
+    # parameters -------------------------------------------------------------------
+    def parameters(self) -> dict:
+        text = self._qsettings.value("parameters/json", "{}")
+        try:
+            values = json.loads(str(text))
+        except json.JSONDecodeError:
+            return {}
+        return values if isinstance(values, dict) else {}
+
+    def set_parameters(self, parameters: dict) -> None:
+        self._qsettings.setValue("parameters/json", json.dumps(parameters))
+
+    # class colours, keyed by class name so "Wall" keeps its colour in every layer ----
+    @staticmethod
+    def _colour_key(name: str) -> str:
+        # QSettings treats "/" and "\" as group separators.
+        safe = name.replace("/", "_").replace("\\", "_")
+        return f"class_colours/{safe}"
+
+    def class_colour(self, name: str) -> tuple[int, int, int] | None:
+        value = self._qsettings.value(self._colour_key(name))
+        return _parse_hex(value) if value is not None else None
+
+    def set_class_colour(self, name: str, rgb: tuple[int, int, int]) -> None:
+        self._qsettings.setValue(self._colour_key(name), _hex(rgb))
+
+    def point_size(self, default: float) -> float:
+        try:
+            return float(self._qsettings.value("view/point_size", default))
+        except (TypeError, ValueError):
+            return default
+
+    def set_point_size(self, size: float) -> None:
+        self._qsettings.setValue("view/point_size", float(size))

@@ -1,0 +1,21 @@
+"""BuildScan entry point: ``python main.py [FILE ...]`` or ``python main.py COMMAND ...``.
+
+Without a command it opens the window (on the files given); the subcommands
+(``info``, ``preprocess``, ``planes``, ``compare``) run headless. See
+:mod:`app.cli`. Installed, the same entry point is the ``buildscan`` command.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def main() -> int:
+    """Run BuildScan with ``sys.argv`` and return its exit status."""
+    from app.cli import main as cli_main
+
+    return cli_main(sys.argv[1:])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

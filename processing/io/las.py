@@ -1,0 +1,299 @@
+"""LAS / LAZ 1.0-1.4 reading and writing through laspy (LAZ via lazrs).
+
+Coordinates are computed chunk by chunk straight into the local frame,
+``X * scale + (offset - shift)``, into one preallocated (N, 3) array: survey
+coordinates keep their millimetres and a 10-million-point file never holds
+more than the packed records of one chunk besides the result.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from processing.classes import ASPRS_CLASS_NAMES
+from processing.cloud import CLASSIFICATION, INTENSITY, RGB, PointCloud, choose_shift
+from processing.errors import OperationCancelled, ScanReadError, ScanWriteError
+from processing.io._common import RawScan, colours_to_uint8, columns_for_export, is_integral
+from processing.progress import CancelFlag, ProgressCallback, check_cancel, report
+
+#: Points decoded per chunk: large enough for lazrs to decompress in parallel,
+#: small enough that the packed records of a chunk stay around 100 MB.
+CHUNK_POINTS = 2_000_000
+#: Millimetre resolution (PAPERS.md §1: FARO scanner, ±1 mm).
+DEFAULT_SCALE = 0.001
+
+_SKIP = {"X", "Y", "Z", "red", "green", "blue"}
+#: Standard dimensions kept even when they are all zero.
+_ALWAYS = {INTENSITY, CLASSIFICATION}
+
+
+def _laz_backend():
+    import laspy
+
+    for backend in (laspy.LazBackend.LazrsParallel, laspy.LazBackend.Lazrs):
+        if backend.is_available():
+            return backend
+    return None
+
+
+def read_las(
+    path: Path,
+    current_shift: np.ndarray | None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> RawScan:
+    """Read every point of a LAS/LAZ file into local coordinates plus fields."""
+    import laspy
+
+    with laspy.open(path, laz_backend=_laz_backend()) as reader:
+        header = reader.header
+        n_points = int(header.point_count)
+        if n_points == 0:
+            raise ScanReadError(path, "the file contains no points.")
+        if not header.are_points_compressed:
+            needed = header.offset_to_point_data + n_points * header.point_format.size
+            size = path.stat().st_size
+            if size < needed:
+                raise ScanReadError(
+                    path,
+                    f"the file is truncated: {n_points} points need {needed} bytes, found {size}.",
+                )
+        scales = np.asarray(header.scales, dtype=np.float64)
+        offsets = np.asarray(header.offsets, dtype=np.float64)
+        # Bounds from the header (checked against the points below); NaN in a bad header -> 0.
+        shift = choose_shift(
+            np.nan_to_num(np.asarray(header.mins, dtype=np.float64)),
+            np.nan_to_num(np.asarray(header.maxs, dtype=np.float64)),
+            current_shift,
+        )
+        base = offsets - shift
+        point_format = header.point_format
+        extra_names = list(point_format.extra_dimension_names)
+        standard = [
+            d for d in point_format.dimension_names if d not in _SKIP and d not in extra_names
+        ]
+        has_rgb = "red" in point_format.dimension_names
+        points = np.empty((n_points, 3), dtype=np.float64)
+        store: dict[str, np.ndarray] = {}
+        rgb16 = np.empty((n_points, 3), dtype=np.uint16) if has_rgb else None
+        done = 0
+        try:
+            done = _read_chunks(
+                reader,
+                points,
+                rgb16,
+                store,
+                standard + extra_names,
+                (scales, base),
+                progress,
+                cancel,
+            )
+        except (ScanReadError, OperationCancelled):
+            raise
+        except Exception as exc:  # noqa: BLE001 - lazrs / laspy decoding errors
+            raise ScanReadError(
+                path, f"the point data is truncated or corrupt ({type(exc).__name__}: {exc})."
+            ) from exc
+    if done < n_points:
+        raise ScanReadError(
+            path, f"the file is truncated: the header declares {n_points} points, {done} were read."
+        )
+    fields: dict[str, np.ndarray] = {}
+    if rgb16 is not None:
+        fields[RGB] = colours_to_uint8(rgb16)
+        del rgb16
+    for name, values in store.items():
+        if name not in _ALWAYS and name not in extra_names and not values.any():
+            continue  # an all-zero standard dimension says nothing (flags, user data)
+        if name == INTENSITY:
+            values = values.astype(np.float32)
+        fields[name] = values
+    _group_normals(fields)
+    # A header with stale bounds can put the points far from the chosen shift.
+    lo, hi = points.min(axis=0) + shift, points.max(axis=0) + shift
+    better = choose_shift(lo, hi, shift)
+    if np.any(better != shift):
+        points += shift - better
+        shift = better
+    return RawScan(
+        local_points=points,
+        shift=shift,
+        fields=fields,
+        class_names={CLASSIFICATION: dict(ASPRS_CLASS_NAMES)} if CLASSIFICATION in fields else {},
+    )
+
+
+def _read_chunks(reader, points, rgb16, store, names, transform, progress, cancel) -> int:
+    """Decode the records chunk by chunk into the preallocated arrays; points read."""
+    scales, base = transform
+    n_points = len(points)
+    done = 0
+    for chunk in reader.chunk_iterator(CHUNK_POINTS):
+        check_cancel(cancel)
+        count = min(len(chunk), n_points - done)
+        if count <= 0:
+            break
+        stop = done + count
+        for axis, raw_name in enumerate(("X", "Y", "Z")):
+            target = points[done:stop, axis]
+            np.multiply(chunk[raw_name][:count], scales[axis], out=target)
+            target += base[axis]
+        if rgb16 is not None:
+            for axis, colour in enumerate(("red", "green", "blue")):
+                rgb16[done:stop, axis] = chunk[colour][:count]
+        for name in names:
+            values = np.asarray(chunk[name])[:count]
+            if name not in store:
+                store[name] = np.empty((n_points, *values.shape[1:]), dtype=values.dtype)
+            store[name][done:stop] = values
+        done = stop
+        report(progress, done / n_points, "Reading points")
+    return done
+
+
+def _group_normals(fields: dict[str, np.ndarray]) -> None:
+    """Extra-byte normals written as nx/ny/nz or normals_0..2 back to one field."""
+    for names in (("nx", "ny", "nz"), ("normals_0", "normals_1", "normals_2")):
+        if all(n in fields for n in names) and "normals" not in fields:
+            fields["normals"] = np.column_stack([fields.pop(n) for n in names]).astype(np.float64)
+
+
+_STANDARD_TYPES = {
+    "intensity": np.uint16,
+    "return_number": np.uint8,
+    "number_of_returns": np.uint8,
+    "scan_direction_flag": np.uint8,
+    "edge_of_flight_line": np.uint8,
+    "classification": np.uint8,
+    "synthetic": np.uint8,
+    "key_point": np.uint8,
+    "withheld": np.uint8,
+    "overlap": np.uint8,
+    "scanner_channel": np.uint8,
+    "user_data": np.uint8,
+    "scan_angle_rank": np.int8,
+    "scan_angle": np.int16,
+    "point_source_id": np.uint16,
+    "gps_time": np.float64,
+    "nir": np.uint16,
+}
+
+
+def _fits(values: np.ndarray, dtype) -> bool:
+    if values.size == 0:
+        return True
+    if not is_integral(values) and np.dtype(dtype).kind != "f":
+        return False
+    if np.dtype(dtype).kind == "f":
+        return True
+    info = np.iinfo(dtype)
+    return bool(values.min() >= info.min and values.max() <= info.max)
+
+
+def _intensity_uint16(values: np.ndarray) -> np.ndarray:
+    values = np.nan_to_num(np.asarray(values, dtype=np.float64))
+    if _fits(values, np.uint16):
+        return values.astype(np.uint16)
+    # Fractional or out-of-range intensities: stretch onto the full 16-bit range.
+    lo, hi = float(values.min()), float(values.max())
+    scale = 65535.0 / (hi - lo) if hi > lo else 0.0
+    return np.rint((values - lo) * scale).astype(np.uint16)
+
+
+def write_las(
+    cloud: PointCloud,
+    path: Path,
+    target: Path,
+    label_field: str | None,
+    progress: ProgressCallback | None = None,
+) -> None:
+    """Write LAS (or LAZ for ``.laz``) with 1 mm scales and whole-unit offsets.
+
+    ``label_field`` goes into ``classification``; codes above 31 switch to LAS
+    1.4 point format 6 (7 with colour), as formats 0-5 hold 5-bit classes.
+    """
+    import laspy
+
+    fields = dict(cloud.fields)
+    labels = None
+    if label_field is not None:
+        labels = np.asarray(fields.pop(label_field))
+        if CLASSIFICATION in fields and label_field != CLASSIFICATION:
+            # The file's own classes survive as extra bytes instead of being lost.
+            fields["original_classification"] = fields.pop(CLASSIFICATION)
+    elif CLASSIFICATION in fields:
+        labels = np.asarray(fields.pop(CLASSIFICATION))
+    if labels is not None:
+        if labels.ndim != 1 or not is_integral(labels):
+            raise ScanWriteError(target, "the class labels must be whole numbers.")
+        if labels.size and (labels.min() < 0 or labels.max() > 255):
+            raise ScanWriteError(
+                target,
+                f"class codes must be 0-255 for LAS; found {labels.min()}..{labels.max()}.",
+            )
+    has_rgb = RGB in fields and fields[RGB].ndim == 2 and fields[RGB].shape[1] == 3
+    wide_classes = labels is not None and labels.size > 0 and int(labels.max()) > 31
+    if wide_classes:
+        point_format, version = (7 if has_rgb else 6), "1.4"
+    else:
+        point_format, version = (3 if has_rgb else 1), "1.2"
+    header = laspy.LasHeader(point_format=point_format, version=version)
+    lo, hi = cloud.global_bounds()
+    offsets = np.floor(lo)
+    scale = DEFAULT_SCALE
+    while np.any((hi - offsets) / scale >= 2**31 - 1):
+        scale *= 10.0  # huge extents: coarser than 1 mm rather than overflow int32
+    header.scales = np.full(3, scale)
+    header.offsets = offsets
+
+    standard_names = set(header.point_format.dimension_names)
+    standard_columns = {}
+    rgb = colours_to_uint8(fields.pop(RGB)) if has_rgb else None
+    columns = dict(columns_for_export(cloud.replace(fields=fields)))
+    for name in list(columns):
+        if name not in standard_names:
+            continue
+        values = columns.pop(name)
+        dtype = _STANDARD_TYPES.get(name)
+        if name == INTENSITY:
+            standard_columns[name] = _intensity_uint16(values)
+        elif dtype is not None and _fits(values, dtype):
+            standard_columns[name] = np.asarray(values).astype(dtype)
+        else:
+            # Would not fit the standard dimension (or clashes with X/Y/Z/colour).
+            columns[f"{name}_value"] = values
+    extra_params = []
+    for name, values in columns.items():
+        if values.dtype.kind not in "iuf":
+            raise ScanWriteError(target, f"field '{name}' of type {values.dtype} is not numeric.")
+        extra_params.append(laspy.ExtraBytesParams(name=name[:32], type=values.dtype))
+    if extra_params:
+        header.add_extra_dims(extra_params)
+
+    las = laspy.LasData(header, points=laspy.ScaleAwarePointRecord.zeros(len(cloud), header=header))
+    local_offset = offsets - cloud.shift
+    # Integer coordinates from local points keep precision: no global array of millions.
+    xyz_int = []
+    for axis in range(3):
+        xyz_int.append(
+            np.rint((cloud.points[:, axis] - local_offset[axis]) / scale).astype(np.int32)
+        )
+    las.X, las.Y, las.Z = xyz_int
+    del xyz_int
+    report(progress, 0.3, f"Writing {target.name}")
+    if labels is not None:
+        las.classification = labels.astype(np.uint8)
+    if rgb is not None:
+        # LAS colours are 16-bit: scale 0..255 onto 0..65535 (x 257 is exact).
+        las.red = rgb[:, 0].astype(np.uint16) * 257
+        las.green = rgb[:, 1].astype(np.uint16) * 257
+        las.blue = rgb[:, 2].astype(np.uint16) * 257
+    for name, values in standard_columns.items():
+        las[name] = values
+    for param, values in zip(extra_params, columns.values(), strict=True):
+        las[param.name] = values
+    report(progress, 0.6, f"Writing {target.name}")
+    compress = target.suffix.lower() == ".laz"
+    las.write(path, do_compress=compress, laz_backend=_laz_backend() if compress else None)

@@ -1,0 +1,456 @@
+"""The 3-D view: the only code in BuildScan that talks to pyvista.
+
+On a real display the view is a pyvistaqt ``QtInteractor``. Where no OpenGL
+window can be made current (the ``offscreen``/``minimal`` Qt platforms, or an
+interactor that fails to start) it falls back to an off-screen
+``pyvista.Plotter`` rendered to an image in a ``QLabel``, with mouse orbit and
+zoom; the public API is the same either way.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from pathlib import Path
+
+import numpy as np
+from PySide6.QtCore import QPoint, QSize, Qt, QTimer, Signal
+from PySide6.QtGui import QGuiApplication, QImage, QPixmap
+from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
+
+from app.colouring import class_rgb, visible_class_mask
+
+LOG = logging.getLogger(__name__)
+
+OFFSCREEN_PLATFORMS = {"offscreen", "minimal"}
+BACKGROUND_BOTTOM = "#1f2329"
+BACKGROUND_TOP = "#4a5260"
+PREVIEW_KEY = "preview"
+
+
+def _render_window(plotter):
+    window = getattr(plotter, "render_window", None)
+    return window if window is not None else getattr(plotter, "ren_win", None)
+
+
+class _ImageView(QLabel):
+    """Shows off-screen renders and turns mouse drags into camera moves."""
+
+    def __init__(self, viewport: Viewport) -> None:
+        super().__init__(viewport)
+        self._viewport = viewport
+        self._last: QPoint | None = None
+        self.setAlignment(Qt.AlignmentFlag.AlignCenter)
+        self.setMinimumSize(64, 64)
+        self.setSizePolicy(QSizePolicy.Policy.Ignored, QSizePolicy.Policy.Ignored)
+        self.setStyleSheet(f"background: {BACKGROUND_BOTTOM};")
+
+    def mousePressEvent(self, event) -> None:  # noqa: N802 - Qt override
+        self._last = event.position().toPoint()
+
+    def mouseReleaseEvent(self, event) -> None:  # noqa: N802
+        self._last = None
+
+    def mouseMoveEvent(self, event) -> None:  # noqa: N802
+        if self._last is None:
+            return
+        pos = event.position().toPoint()
+        dx, dy = pos.x() - self._last.x(), pos.y() - self._last.y()
+        self._last = pos
+        if event.buttons() & Qt.MouseButton.LeftButton:
+            self._viewport.orbit(-0.4 * dx, 0.4 * dy)
+        elif event.buttons() & (Qt.MouseButton.RightButton | Qt.MouseButton.MiddleButton):
+            self._viewport.pan(dx, dy)
+
+    def wheelEvent(self, event) -> None:  # noqa: N802
+        steps = event.angleDelta().y() / 120.0
+        self._viewport.zoom(1.15**steps)
+
+    def resizeEvent(self, event) -> None:  # noqa: N802
+        super().resizeEvent(event)
+        self._viewport.request_render()
+
+
+class Viewport(QWidget):
+    """Point clouds keyed by layer id (or ``"preview"``), class colours, a colour bar.
+
+    Methods run on the GUI thread. ``rendered`` fires after each completed render.
+    """
+
+    rendered = Signal()
+
+    def __init__(self, parent: QWidget | None = None, *, off_screen: bool | None = None) -> None:
+        super().__init__(parent)
+        self.setObjectName("viewport")
+        self._closed = False
+        self._entries: dict[object, dict] = {}
+        self._point_size = 2.0
+        self._bar_key: object | None = None
+        self._has_shown = False
+        self._image_view: _ImageView | None = None
+        self._interactor = None
+        layout = QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        platform = QGuiApplication.platformName()
+        if off_screen is None:
+            off_screen = platform in OFFSCREEN_PLATFORMS
+        self.plotter = None
+        if not off_screen:
+            try:
+                from pyvistaqt import QtInteractor
+
+                interactor = QtInteractor(self, auto_update=False)
+                # pyvistaqt's own drop handler would add dropped files as meshes:
+                # drops must reach the main window's opener instead.
+                interactor.setAcceptDrops(False)
+                layout.addWidget(interactor)
+                self._interactor = interactor
+                self.plotter = interactor
+                self.backend = "interactor"
+            except Exception:  # noqa: BLE001 - any failure means: render off screen
+                LOG.exception("QtInteractor failed; rendering off screen instead")
+                self._interactor = None
+                self.plotter = None
+        if self.plotter is None:
+            import pyvista
+
+            self.plotter = pyvista.Plotter(off_screen=True, window_size=(800, 600))
+            self._image_view = _ImageView(self)
+            layout.addWidget(self._image_view)
+            self.backend = "offscreen"
+        self._render_timer = QTimer(self)
+        self._render_timer.setSingleShot(True)
+        self._render_timer.setInterval(0)
+        self._render_timer.timeout.connect(self.render_now)
+        self._style_scene()
+
+    def _style_scene(self) -> None:
+        plotter = self.plotter
+        plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+        with contextlib.suppress(Exception):
+            plotter.add_axes(color="white", line_width=2, labels_off=False)
+
+    def sizeHint(self) -> QSize:  # noqa: N802
+        return QSize(900, 700)
+
+    # state ------------------------------------------------------------------------
+    @property
+    def is_closed(self) -> bool:
+        return self._closed
+
+    def keys(self) -> list:
+        return list(self._entries)
+
+    def has_cloud(self, key) -> bool:
+        return key in self._entries
+
+    def n_points_shown(self, key) -> int:
+        entry = self._entries.get(key)
+        return 0 if entry is None else entry["n_points"]
+
+    def is_visible(self, key) -> bool:
+        entry = self._entries.get(key)
+        return bool(entry and entry["visible"])
+
+    # clouds -----------------------------------------------------------------------
+    def show_cloud(
+        self,
+        key,
+        points: np.ndarray,
+        *,
+        rgb: np.ndarray | None = None,
+        scalars: np.ndarray | None = None,
+        scalar_title: str = "",
+        cmap: str = "viridis",
+        clim: tuple[float, float] | None = None,
+        visible: bool = True,
+        point_size: float | None = None,
+        reset_camera: bool | None = None,
+    ) -> None:
+        """Show (or replace) cloud ``key`` coloured by ``rgb`` (N, 3 uint8) or ``scalars`` (N,).
+
+        With neither, points are drawn in light grey. ``reset_camera`` defaults to
+        true for the first cloud ever shown.
+        """
+        if self._closed:
+            return
+        import pyvista
+
+        points = np.asarray(points)
+        entry = self._entries.get(key)
+        mode = "rgb" if rgb is not None else ("scalars" if scalars is not None else "plain")
+        # Same points, same kind of colouring: update the colour array in place
+        # (the live preview does this on every slider move).
+        if (
+            entry is not None
+            and entry["points_ref"] is points
+            and entry["mode"] == mode == "rgb"
+            and entry["n_points"] == len(points)
+        ):
+            entry["mesh"].point_data["rgb"] = np.ascontiguousarray(rgb, dtype=np.uint8)
+            entry["mesh"].Modified()
+            self.set_visible(key, visible)
+            self.request_render()
+            return
+        if entry is not None:
+            self._remove_actor(key)
+        mesh = pyvista.PolyData(np.ascontiguousarray(points, dtype=np.float32))
+        kwargs = {
+            "style": "points",
+            "point_size": point_size or self._point_size,
+            "render_points_as_spheres": False,
+            "show_scalar_bar": False,
+            "lighting": False,
+            "reset_camera": False,
+            "pickable": False,
+        }
+        if mode == "rgb":
+            mesh.point_data["rgb"] = np.ascontiguousarray(rgb, dtype=np.uint8)
+            actor = self.plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
+        elif mode == "scalars":
+            values = np.asarray(scalars, dtype=np.float32)
+            mesh.point_data["values"] = values
+            actor = self.plotter.add_mesh(
+                mesh, scalars="values", cmap=cmap, clim=clim, nan_color="#808080", **kwargs
+            )
+        else:
+            actor = self.plotter.add_mesh(mesh, color="#d9d9d9", **kwargs)
+        actor.SetVisibility(bool(visible))
+        self._entries[key] = {
+            "actor": actor,
+            "mesh": mesh,
+            "mode": mode,
+            "points_ref": points,
+            "n_points": len(points),
+            "visible": bool(visible),
+            "title": scalar_title,
+            "fixed_size": point_size is not None,
+        }
+        if self._bar_key == key:
+            self.set_scalar_bar(key)
+        if reset_camera or (reset_camera is None and not self._has_shown and len(points)):
+            self._has_shown = True
+            self.reset_camera(render=False)
+        self.request_render()
+
+    def show_classes(
+        self,
+        key,
+        points: np.ndarray,
+        labels: np.ndarray,
+        colours: dict[int, tuple[int, int, int]],
+        *,
+        hidden: set[int] | frozenset[int] = frozenset(),
+        **kwargs,
+    ) -> None:
+        """Show cloud ``key`` coloured by class ``labels``, leaving out the ``hidden`` classes."""
+        labels = np.asarray(labels)
+        mask = visible_class_mask(labels, hidden)
+        if mask is not None:
+            points, labels = points[mask], labels[mask]
+        self.show_cloud(key, points, rgb=class_rgb(labels, colours), **kwargs)
+
+    def remove(self, key) -> None:
+        if key in self._entries:
+            self._remove_actor(key)
+            self.request_render()
+
+    def _remove_actor(self, key) -> None:
+        entry = self._entries.pop(key)
+        if self._bar_key == key:
+            self._clear_scalar_bars()
+        with contextlib.suppress(Exception):
+            self.plotter.remove_actor(entry["actor"], render=False)
+
+    def clear(self) -> None:
+        for key in list(self._entries):
+            self._remove_actor(key)
+        self._bar_key = None
+        self.request_render()
+
+    def set_visible(self, key, visible: bool) -> None:
+        entry = self._entries.get(key)
+        if entry is None or entry["visible"] == bool(visible):
+            return
+        entry["visible"] = bool(visible)
+        entry["actor"].SetVisibility(bool(visible))
+        if self._bar_key == key:
+            self.set_scalar_bar(key if visible else None)
+            self._bar_key = key
+        self.request_render()
+
+    def set_point_size(self, size: float) -> None:
+        self._point_size = float(size)
+        for entry in self._entries.values():
+            if not entry["fixed_size"]:
+                entry["actor"].GetProperty().SetPointSize(self._point_size)
+        self.request_render()
+
+    @property
+    def point_size(self) -> float:
+        return self._point_size
+
+    # colour bar -------------------------------------------------------------------
+    def _clear_scalar_bars(self) -> None:
+        for title in list(getattr(self.plotter, "scalar_bars", {}).keys()):
+            with contextlib.suppress(Exception):
+                self.plotter.remove_scalar_bar(title, render=False)
+
+    def set_scalar_bar(self, key, title: str | None = None) -> None:
+        """Show the colour bar of cloud ``key`` (scalar colouring only); None hides it."""
+        if self._closed:
+            return
+        self._clear_scalar_bars()
+        self._bar_key = key
+        entry = self._entries.get(key) if key is not None else None
+        if entry is None or entry["mode"] != "scalars" or not entry["visible"]:
+            self.request_render()
+            return
+        if title is not None:
+            entry["title"] = title
+        self.plotter.add_scalar_bar(
+            title=entry["title"] or " ",
+            mapper=entry["actor"].mapper,
+            vertical=True,
+            position_x=0.88,
+            position_y=0.2,
+            width=0.06,
+            height=0.6,
+            title_font_size=16,
+            label_font_size=14,
+            n_labels=6,
+            color="white",
+            fmt="%.2f",
+            render=False,
+        )
+        self.request_render()
+
+    def has_scalar_bar(self) -> bool:
+        return bool(getattr(self.plotter, "scalar_bars", {}))
+
+    # camera -----------------------------------------------------------------------
+    def reset_camera(self, *, render: bool = True) -> None:
+        if self._closed:
+            return
+        self.plotter.view_isometric(render=False)
+        self.plotter.reset_camera(render=False)
+        with contextlib.suppress(Exception):
+            self.plotter.camera.zoom(1.1)
+        if render:
+            self.request_render()
+
+    def orbit(self, azimuth: float, elevation: float) -> None:
+        if self._closed:
+            return
+        camera = self.plotter.camera
+        camera.Azimuth(azimuth)
+        camera.Elevation(elevation)
+        camera.OrthogonalizeViewUp()
+        self.plotter.reset_camera_clipping_range()
+        self.request_render()
+
+    def pan(self, dx: float, dy: float) -> None:
+        if self._closed:
+            return
+        camera = self.plotter.camera
+        focal = np.array(camera.GetFocalPoint())
+        position = np.array(camera.GetPosition())
+        distance = np.linalg.norm(position - focal)
+        height = max(self.height(), 1)
+        scale = 2.0 * distance * np.tan(np.radians(camera.GetViewAngle() / 2.0)) / height
+        up = np.array(camera.GetViewUp())
+        forward = (focal - position) / max(distance, 1e-12)
+        right = np.cross(forward, up)
+        shift = (-dx * right + dy * up) * scale
+        camera.SetFocalPoint(*(focal + shift))
+        camera.SetPosition(*(position + shift))
+        self.request_render()
+
+    def zoom(self, factor: float) -> None:
+        if self._closed:
+            return
+        self.plotter.camera.Zoom(float(factor))
+        self.request_render()
+
+    # rendering --------------------------------------------------------------------
+    def request_render(self) -> None:
+        """Render soon (coalesced): many changes in one event-loop turn render once."""
+        if not self._closed:
+            self._render_timer.start()
+
+    def render_now(self) -> None:
+        """Render synchronously; no-op after :meth:`close`."""
+        if self._closed:
+            return
+        self._render_timer.stop()
+        if self._image_view is not None:
+            self._render_offscreen()
+        else:
+            window = _render_window(self.plotter)
+            if window is not None and self._interactor.isVisible():
+                window.Render()
+        self.rendered.emit()
+
+    def _render_offscreen(self) -> None:
+        view = self._image_view
+        size = view.size()
+        ratio = view.devicePixelRatioF()
+        width, height = max(int(size.width() * ratio), 64), max(int(size.height() * ratio), 64)
+        if tuple(self.plotter.window_size) != (width, height):
+            self.plotter.window_size = (width, height)
+        # pyvista's screenshot returns the last frame once one exists: draw the current state first.
+        window = _render_window(self.plotter)
+        if window is not None and not getattr(self.plotter, "_first_time", False):
+            window.Render()
+        image = self.plotter.screenshot(return_img=True)
+        self._show_image(image, ratio)
+
+    def _show_image(self, image: np.ndarray, ratio: float) -> None:
+        image = np.ascontiguousarray(image[:, :, :3], dtype=np.uint8)
+        height, width = image.shape[:2]
+        qimage = QImage(image.data, width, height, 3 * width, QImage.Format.Format_RGB888).copy()
+        pixmap = QPixmap.fromImage(qimage)
+        pixmap.setDevicePixelRatio(ratio)
+        self._image_view.setPixmap(pixmap)
+
+    def screenshot(self, path: str | Path | None = None) -> np.ndarray:
+        """Render now and return the image as (H, W, 3) uint8; also saved as PNG at ``path``."""
+        if self._closed:
+            raise RuntimeError("The viewport is closed.")
+        self._render_timer.stop()
+        if self._image_view is not None:
+            self._render_offscreen()
+        else:
+            # pyvista's screenshot reuses the last frame of a QtInteractor: draw the current state.
+            window = _render_window(self.plotter)
+            if window is not None:
+                window.Render()
+        image = np.asarray(self.plotter.screenshot(return_img=True))[:, :, :3].copy()
+        if path is not None:
+            height, width = image.shape[:2]
+            qimage = QImage(image.data, width, height, 3 * width, QImage.Format.Format_RGB888)
+            if not qimage.save(str(path), "PNG"):
+                raise OSError(f"Cannot write the screenshot {path}.")
+        self.rendered.emit()
+        return image
+
+    # life cycle -------------------------------------------------------------------
+    def close(self) -> bool:  # type: ignore[override]
+        """Release the plotter and its GL resources; safe to call twice."""
+        if self._closed:
+            return True
+        self._closed = True
+        self._render_timer.stop()
+        self._entries.clear()
+        with contextlib.suppress(Exception):
+            self.plotter.close()
+        if self._interactor is not None:
+            with contextlib.suppress(Exception):
+                self._interactor.setParent(None)
+                self._interactor.deleteLater()
+        self._interactor = None
+        return super().close()
+
+    def closeEvent(self, event) -> None:  # noqa: N802
+        self.close()
+        super().closeEvent(event)
