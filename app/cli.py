@@ -543,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the subcommands (the GUI form is handled before it)."""
     parser = _Parser(
         prog=PROG,
+        usage="%(prog)s [FILE ...]\n       %(prog)s [--debug] COMMAND [options]",
         description="BuildScan: point-cloud workbench for buildings. Without a command, "
         "opens the window (on the FILEs given).",
         epilog="Run 'buildscan COMMAND --help' for a command's options.",
@@ -553,7 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
     )
-    commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    commands = parser.add_subparsers(
+        dest="command", metavar="COMMAND", parser_class=_Parser, prog=PROG
+    )
 
     info = commands.add_parser(
         "info", parents=[common], help="points, bounds, fields and classes of a scan"
@@ -591,7 +594,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     planes.add_argument("file", metavar="FILE")
     planes.add_argument(
-        "--distance", type=_positive_float, metavar="D", help="RANSAC distance threshold"
+        "--distance",
+        type=_positive_float,
+        metavar="D",
+        help="RANSAC distance threshold (scene units; default: suggested from the data)",
     )
     planes.add_argument(
         "--heights",
@@ -599,10 +605,27 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="H1,H2,...",
         help="height thresholds above the ground plane ('none' for no bands)",
     )
-    planes.add_argument("--min-inliers", type=_positive_int, metavar="M")
-    planes.add_argument("--max-planes", type=_positive_int, metavar="N")
-    planes.add_argument("--confidence", type=_probability, metavar="P")
-    planes.add_argument("--max-iterations", type=_positive_int, metavar="K")
+    planes.add_argument(
+        "--min-inliers",
+        type=_positive_int,
+        metavar="M",
+        help="smallest plane (default 50, PAPERS.md §1)",
+    )
+    planes.add_argument(
+        "--max-planes", type=_positive_int, metavar="N", help="most planes extracted (default 30)"
+    )
+    planes.add_argument(
+        "--confidence",
+        type=_probability,
+        metavar="P",
+        help="RANSAC confidence (default 0.95, PAPERS.md §1)",
+    )
+    planes.add_argument(
+        "--max-iterations",
+        type=_positive_int,
+        metavar="K",
+        help="most RANSAC trials per plane (default 1000, PAPERS.md §1)",
+    )
     planes.add_argument(
         "--min-width",
         type=_non_negative_float,

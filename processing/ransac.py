@@ -14,9 +14,11 @@ What BuildScan adds, for speed (the GUI re-runs this while sliders move):
   remaining points (``sample_size`` points, float32): first on its first 256
   points, then the most promising eighth of each batch on the whole subsample
   (preemptive scoring, after Nistér's preemptive RANSAC);
-* only the few best hypotheses are counted on all remaining points, and the
-  winner is refined by least squares (the smallest eigenvector of its inlier
-  covariance) and recounted, keeping the refit when it does not lose inliers;
+* the few best hypotheses are counted on a 65k-point subset, and the winner is
+  refined there by least squares (the smallest eigenvector of the covariance of
+  the points within twice the threshold, then within the threshold), keeping a
+  refit when it does not lose inliers; only the final plane is counted on all
+  remaining points;
 * the remaining points live in one compact float32 array with an "alive"
   mask; it is compacted only when a third of it is dead, so extracting a
   plane does not copy the whole cloud.
@@ -65,8 +67,10 @@ _FIRST_BATCH = 256
 _BATCH = 1024
 #: Points of the subsample every hypothesis is scored on first.
 _STAGE1_POINTS = 256
-#: Hypotheses counted on all remaining points at the end of a search.
+#: Hypotheses counted on the verification subset at the end of a search.
 _FINALISTS = 3
+#: Points of the verification subset finalists and refits are judged on.
+_VERIFY_POINTS = 65_536
 #: Largest occupancy image (cells) the sliver guard builds for one plane.
 _MAX_GRID_CELLS = 4_000_000
 
@@ -257,8 +261,19 @@ def _needed_iterations(ratio: float, confidence: float, cap: int) -> int:
     return int(min(cap, math.ceil(math.log(1.0 - confidence) / math.log1p(-success))))
 
 
-def _count_within(dist: np.ndarray, offsets: np.ndarray, thr: np.float32) -> np.ndarray:
-    """Per row of (H, S) projections, how many are within ``thr`` of the plane (in place)."""
+def _count_within(
+    dist: np.ndarray, offsets: np.ndarray, thr: float, column_offsets: np.ndarray | None = None
+) -> np.ndarray:
+    """Points within ``thr`` of each plane, from projections (in place).
+
+    ``dist`` is (H, S) with per-row ``offsets`` (hypotheses in rows), or (S, H)
+    with ``column_offsets`` (counts per column).
+    """
+    thr = np.float32(thr)
+    if column_offsets is not None:
+        dist += column_offsets.astype(np.float32)[None, :]
+        np.abs(dist, out=dist)
+        return (dist <= thr).view(np.uint8).sum(axis=0, dtype=np.int64)
     dist += offsets[:, None]
     np.abs(dist, out=dist)
     # Summing the bytes of the bool array is twice as fast as count_nonzero(axis=1).
@@ -353,25 +368,29 @@ def _best_plane(
     if not len(normals):
         return None
     thr = params.distance_threshold
-    best: tuple[np.ndarray, float, np.ndarray, int] | None = None
-    for normal, offset in zip(normals, offsets, strict=True):
-        check_cancel(cancel)
-        mask = _inliers(pool.points, pool.alive, normal, float(offset), thr)
-        count = int(np.count_nonzero(mask))
-        if best is None or count > best[3]:
-            best = (normal.astype(np.float64), float(offset), mask, count)
-    assert best is not None
-    normal, offset, mask, count = best
+    # Finalists and refits are judged on a large random subset; only the winner is
+    # counted on every remaining point.
+    if pool.n_alive <= _VERIFY_POINTS:
+        verify = pool.points[np.flatnonzero(pool.alive)]
+    else:
+        verify = pool.points[pool.sample(_VERIFY_POINTS, rng)]
+    everyone = np.ones(len(verify), dtype=bool)
+    check_cancel(cancel)
+    counts = _count_within(verify @ normals.T.astype(np.float32), np.zeros(0, np.float32), thr, offsets)
+    pick = int(np.argmax(counts))
+    normal, offset = normals[pick].astype(np.float64), float(offsets[pick])
+    mask = _inliers(verify, everyone, normal, offset, thr)
+    count = int(np.count_nonzero(mask))
     for _ in range(params.refine_iterations):
         if count < 3:
             break
         # Fit to the points within twice the threshold: a slightly tilted hypothesis
         # only overlaps part of its surface at 1x, and refitting those reproduces the tilt.
-        wide = _inliers(pool.points, pool.alive, normal, offset, 2.0 * thr)
+        wide = _inliers(verify, everyone, normal, offset, 2.0 * thr)
         improved = False
         for support in (wide, mask):
-            new_normal, new_offset = _least_squares(pool.points[support])
-            new_mask = _inliers(pool.points, pool.alive, new_normal, new_offset, thr)
+            new_normal, new_offset = _least_squares(verify[support])
+            new_mask = _inliers(verify, everyone, new_normal, new_offset, thr)
             new_count = int(np.count_nonzero(new_mask))
             if new_count >= count:
                 improved = new_count > count
@@ -379,7 +398,8 @@ def _best_plane(
                 break
         if not improved:
             break
-    return normal, offset, mask, trials
+    check_cancel(cancel)
+    return normal, offset, _inliers(pool.points, pool.alive, normal, offset, thr), trials
 
 
 def _plane_basis(normal: np.ndarray) -> np.ndarray:

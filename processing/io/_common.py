@@ -60,7 +60,9 @@ def colours_to_uint8(values: np.ndarray) -> np.ndarray:
         return np.clip(np.rint(values), 0, 255).astype(np.uint8)
     if int(values.max()) > 255:
         # Integer division by 257 maps 0..65535 exactly onto 0..255.
-        return (values.astype(np.uint32) // 257).astype(np.uint8)
+        if values.dtype == np.uint16:
+            return (values // np.uint16(257)).astype(np.uint8)
+        return (values.astype(np.int64) // 257).clip(0, 255).astype(np.uint8)
     return np.clip(values, 0, 255).astype(np.uint8)
 
 

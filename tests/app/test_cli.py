@@ -221,6 +221,25 @@ def test_planes_writes_classes_to_las_classification_and_global_plane_equations(
     assert np.mean(written.fields["classification"] == truth) > 0.9
 
 
+def test_planes_suggests_omitted_thresholds_and_reports_them(hall_scan, tmp_path):
+    from processing.thresholds import suggest_thresholds
+
+    expected = suggest_thresholds(read_scan(hall_scan).points, rng=4)
+    result = run_json("planes", hall_scan, "--seed", "4", "--out", tmp_path / "a.las")
+    assert result["distance_source"] == result["heights_source"] == "suggested"
+    assert result["distance"] == pytest.approx(expected.distance_threshold)
+    assert result["heights"] == pytest.approx(list(expected.height_thresholds))
+    assert result["suggested"]["noise_level"] == pytest.approx(expected.noise_level)
+
+    given = run_json(
+        "planes", hall_scan, "--suggest", "--distance", "0.03", "--heights", "none",
+        "--seed", "4", "--out", tmp_path / "b.las",
+    )  # fmt: skip
+    assert given["distance"] == 0.03 and given["heights"] == []
+    assert given["distance_source"] == given["heights_source"] == "given"
+    assert given["suggested"]["distance_threshold"] == pytest.approx(expected.distance_threshold)
+
+
 def test_planes_rejects_bad_parameters_before_reading(hall_scan, tmp_path):
     for args in (["--distance", "-1"], ["--distance", "0.1", "--confidence", "1.5"],
                  ["--heights", "1,x"], ["--min-inliers", "0"], ["--heights", "2,-1"],

@@ -203,7 +203,9 @@ def test_fields_of_every_numeric_type_survive(tmp_path, ext):
     assert np.array_equal(back.fields["is_ground"].astype(bool), fields["is_ground"])
     assert np.array_equal(back.fields["ring"], fields["ring"])
     assert np.allclose(back.fields["deviation"], fields["deviation"], rtol=1e-9, atol=0)
-    uv = back.fields["uv"] if ext == ".npz" else np.column_stack(
-        [back.fields["uv_0"], back.fields["uv_1"]]
+    uv = (
+        back.fields["uv"]
+        if ext == ".npz"
+        else np.column_stack([back.fields["uv_0"], back.fields["uv_1"]])
     )
     assert np.allclose(uv, fields["uv"], rtol=1e-6, atol=0)
