@@ -165,7 +165,7 @@ def run_child(code: str) -> dict:
 
 
 def main() -> None:
-    from benchmarks.bench_load import make_building_scan
+    from bench_load import make_building_scan  # this folder is on sys.path when run as a script
     from processing.io import write_scan
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -234,7 +234,8 @@ def _noise_mask(
         return np.zeros(len(points), dtype=bool)
     check_cancel(cancel)
     tree = cKDTree(points)
-    distances, _ = tree.query(points, k=k + 1, workers=-1)
+    # Threads cost more than they save below ~10^5 points (and the GUI shares the cores).
+    distances, _ = tree.query(points, k=k + 1, workers=-1 if len(points) > 100_000 else 1)
     mean = distances[:, 1:].mean(axis=1)
     typical = float(np.median(mean))
     if math.isfinite(spacing) and spacing > 0:

@@ -108,6 +108,9 @@ class PlaneParams:
         With the sliver guard on, this many rejected slivers end the extraction
         (>= 1). Default 60 (BuildScan's choice: twice ``max_planes``; a temple
         has ~30 narrow steps, nosings and column strips).
+    max_rejections_in_a_row
+        ... or this many in a row (>= 1). Default 12 (BuildScan's choice: on the
+        generated temple at 50k-1M points no real plane came after 9 in a row).
     """
 
     distance_threshold: float = 0.1
@@ -119,6 +122,7 @@ class PlaneParams:
     min_width: float = 0.0
     refine_iterations: int = 2
     max_rejections: int = 60
+    max_rejections_in_a_row: int = 12
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.distance_threshold) and self.distance_threshold > 0):
@@ -136,6 +140,7 @@ class PlaneParams:
             ("sample_size", _STAGE1_POINTS),
             ("refine_iterations", 0),
             ("max_rejections", 1),
+            ("max_rejections_in_a_row", 1),
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
@@ -353,32 +358,19 @@ def _least_squares(points: np.ndarray) -> tuple[np.ndarray, float]:
     return normal, float(-normal @ centroid)
 
 
-def _best_plane(
-    pool: _Pool,
-    params: PlaneParams,
-    rng: np.random.Generator,
-    cancel: CancelFlag | None,
-) -> tuple[np.ndarray, float, np.ndarray, int] | None:
-    """One RANSAC search on the pool: (normal, offset, compact inlier mask, trials)."""
-    sub_index = pool.sample(params.sample_size, rng)
-    if len(sub_index) < 3:
-        return None
-    sub = pool.points[sub_index]
-    normals, offsets, trials = _search(sub, params, rng, cancel)
-    if not len(normals):
-        return None
-    thr = params.distance_threshold
-    # Finalists and refits are judged on a large random subset; only the winner is
-    # counted on every remaining point.
+def _verification_set(pool: _Pool, rng: np.random.Generator) -> np.ndarray:
+    """Finalists and refits are judged on a large random subset of the pool."""
     if pool.n_alive <= _VERIFY_POINTS:
-        verify = pool.points[np.flatnonzero(pool.alive)]
-    else:
-        verify = pool.points[pool.sample(_VERIFY_POINTS, rng)]
+        return pool.points[np.flatnonzero(pool.alive)]
+    return pool.points[pool.sample(_VERIFY_POINTS, rng)]
+
+
+def _refine(
+    verify: np.ndarray, normal: np.ndarray, offset: float, params: PlaneParams
+) -> tuple[np.ndarray, float]:
+    """Least-squares refits of a plane, judged on the verification set."""
+    thr = params.distance_threshold
     everyone = np.ones(len(verify), dtype=bool)
-    check_cancel(cancel)
-    counts = _count_within(verify @ normals.T.astype(np.float32), np.zeros(0, np.float32), thr, offsets)
-    pick = int(np.argmax(counts))
-    normal, offset = normals[pick].astype(np.float64), float(offsets[pick])
     mask = _inliers(verify, everyone, normal, offset, thr)
     count = int(np.count_nonzero(mask))
     for _ in range(params.refine_iterations):
@@ -398,6 +390,32 @@ def _best_plane(
                 break
         if not improved:
             break
+    return normal, offset
+
+
+def _best_plane(
+    pool: _Pool,
+    params: PlaneParams,
+    rng: np.random.Generator,
+    cancel: CancelFlag | None,
+    refine: bool = True,
+) -> tuple[np.ndarray, float, np.ndarray, int] | None:
+    """One RANSAC search on the pool: (normal, offset, compact inlier mask, trials)."""
+    sub_index = pool.sample(params.sample_size, rng)
+    if len(sub_index) < 3:
+        return None
+    sub = pool.points[sub_index]
+    normals, offsets, trials = _search(sub, params, rng, cancel)
+    if not len(normals):
+        return None
+    thr = params.distance_threshold
+    verify = _verification_set(pool, rng)
+    check_cancel(cancel)
+    counts = _count_within(verify @ normals.T.astype(np.float32), offsets, thr, offsets)
+    pick = int(np.argmax(counts))
+    normal, offset = normals[pick].astype(np.float64), float(offsets[pick])
+    if refine:
+        normal, offset = _refine(verify, normal, offset, params)
     check_cancel(cancel)
     return normal, offset, _inliers(pool.points, pool.alive, normal, offset, thr), trials
 
@@ -414,14 +432,14 @@ def _plane_basis(normal: np.ndarray) -> np.ndarray:
 def _plane_spacing(uv: np.ndarray, rng: np.random.Generator) -> float:
     """Typical in-plane point spacing 1 / sqrt(density), from nearest-neighbour distances.
 
-    Measured on at most 2000 inliers and scaled by sqrt(subset / all) (2-D
+    Measured on at most 1000 inliers and scaled by sqrt(subset / all) (2-D
     density), so narrow strips are measured as densely as full walls.
     """
     from scipy.spatial import cKDTree
 
     n = len(uv)
-    subset = uv if n <= 2000 else uv[rng.choice(n, 2000, replace=False)]
-    queries = subset[: min(300, len(subset))]
+    subset = uv if n <= 1000 else uv[rng.integers(0, n, 1000)]
+    queries = subset[: min(200, len(subset))]
     distances, _ = cKDTree(subset).query(queries, k=2)
     nearest = distances[:, 1]
     nearest = nearest[nearest > 0]
@@ -644,14 +662,18 @@ def segment_planes(
     plane_id = np.full(len(xyz), -1, dtype=np.int32)
     planes: list[Plane] = []
     footprints: list[tuple[np.ndarray, float, _Footprint]] = []
-    rejected = 0
+    rejected = in_a_row = 0
+    thr = params.distance_threshold
     while (
         len(planes) < params.max_planes
         and rejected < params.max_rejections
+        and in_a_row < params.max_rejections_in_a_row
         and pool.n_alive >= max(3, params.min_inliers)
     ):
         check_cancel(cancel)
-        found = _best_plane(pool, params, generator, cancel)
+        guarded = params.min_width > 0
+        # With the guard on, slivers are rejected before the (wasted) refit.
+        found = _best_plane(pool, params, generator, cancel, refine=not guarded)
         if found is None:
             break
         normal, offset, mask, trials = found
@@ -659,7 +681,7 @@ def segment_planes(
         if len(inliers) < params.min_inliers:
             break
         spacing = float("nan")
-        if params.min_width > 0:
+        if guarded:
             reference = _reference_spacing(planes)
             wide, spacing, footprint = _wide_part(
                 pool.points[inliers], normal, params.min_width, generator, reference
@@ -668,8 +690,20 @@ def segment_planes(
                 # A sliver (column faces, scattered outliers): never search these points again.
                 pool.kill(inliers)
                 rejected += 1
+                in_a_row += 1
                 continue
+            normal, offset = _refine(_verification_set(pool, generator), normal, offset, params)
+            inliers = np.flatnonzero(_inliers(pool.points, pool.alive, normal, offset, thr))
+            wide, spacing, footprint = _wide_part(
+                pool.points[inliers], normal, params.min_width, generator, reference
+            )
             inliers = inliers[wide]
+            if len(inliers) < params.min_inliers:
+                pool.kill(inliers)
+                rejected += 1
+                in_a_row += 1
+                continue
+            in_a_row = 0
             footprints.append((normal, offset, footprint))
         plane = _make_plane(pool.points[inliers], pool.centre, normal, offset, trials, spacing)
         plane_id[pool.index[inliers]] = len(planes)
