@@ -44,7 +44,11 @@ class AddLayerCommand(QUndoCommand):
         if self.state.has_layer(self.layer.id):
             _, self._position = self.state.remove_layer(self.layer.id)
         parent = self.layer.parent_id
-        if self._parent_was_visible is not None and parent is not None and self.state.has_layer(parent):
+        if (
+            self._parent_was_visible is not None
+            and parent is not None
+            and self.state.has_layer(parent)
+        ):
             self.state.set_visible(parent, self._parent_was_visible)
         if self.state.has_layer(self._previous_current):
             self.state.set_current(self._previous_current)

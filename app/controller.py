@@ -90,7 +90,9 @@ class Controller(QObject):
     file_opened = Signal(int)  # layer id
     segmentation_finished = Signal(int)  # result layer id
 
-    def __init__(self, state: SessionState, settings: AppSettings, parent: QObject | None = None) -> None:
+    def __init__(
+        self, state: SessionState, settings: AppSettings, parent: QObject | None = None
+    ) -> None:
         super().__init__(parent)
         self.state = state
         self.settings = settings
@@ -128,7 +130,9 @@ class Controller(QObject):
         quiet: bool = False,
         **kwargs,
     ) -> Worker:
-        worker = Worker(fn, *args, name=name, pass_progress=pass_progress, pass_cancel=pass_cancel, **kwargs)
+        worker = Worker(
+            fn, *args, name=name, pass_progress=pass_progress, pass_cancel=pass_cancel, **kwargs
+        )
         worker.signals.returned.connect(returned)
         if quiet:
             # Background previews report problems in the status bar, not in a dialog per slider move.
@@ -140,7 +144,9 @@ class Controller(QObject):
         if track:
             worker.signals.started.connect(lambda n=name: self.job_started.emit(n))
             worker.signals.progress.connect(self.job_progress)
-            worker.signals.aborted.connect(lambda n=name: self.status_message.emit(f"{n} cancelled.", 5000))
+            worker.signals.aborted.connect(
+                lambda n=name: self.status_message.emit(f"{n} cancelled.", 5000)
+            )
         self.workers.start(worker, track=track)
         return worker
 
@@ -176,17 +182,30 @@ class Controller(QObject):
         self.workers.cancel_all()
         self.workers.wait(15_000)
 
-    def _push_layer(self, cloud: PointCloud, text: str, *, parent: Layer | None = None, operation: str,
-                    hide_parent: bool = False, extra: dict | None = None) -> Layer:
+    def _push_layer(
+        self,
+        cloud: PointCloud,
+        text: str,
+        *,
+        parent: Layer | None = None,
+        operation: str,
+        hide_parent: bool = False,
+        extra: dict | None = None,
+    ) -> Layer:
         layer = self.state.new_layer(
-            cloud, parent_id=parent.id if parent is not None else None, operation=operation, extra=extra
+            cloud,
+            parent_id=parent.id if parent is not None else None,
+            operation=operation,
+            extra=extra,
         )
         self.undo_stack.push(AddLayerCommand(self.state, layer, text, hide_parent=hide_parent))
         self.state.record(
             {
                 "operation": operation,
                 "layer": layer.name,
-                "input": parent.name if parent is not None else (str(cloud.source) if cloud.source else None),
+                "input": parent.name
+                if parent is not None
+                else (str(cloud.source) if cloud.source else None),
                 "parameters": dict(extra or {}),
                 "time": time.strftime("%Y-%m-%dT%H:%M:%S"),
             }
@@ -226,7 +245,9 @@ class Controller(QObject):
         self.status_message.emit(f"Opened {path.name}: {len(cloud):,} points.", 5000)
         self.file_opened.emit(layer.id)
 
-    def add_cloud(self, cloud: PointCloud, text: str = "Add layer", operation: str = "open") -> Layer:
+    def add_cloud(
+        self, cloud: PointCloud, text: str = "Add layer", operation: str = "open"
+    ) -> Layer:
         """Add an in-memory cloud (sample scan, scripts) as an undoable layer."""
         return self._push_layer(cloud, text, operation=operation)
 
@@ -244,7 +265,9 @@ class Controller(QObject):
             path,
             label_field=label,
             pass_cancel=False,
-            returned=lambda written: self.status_message.emit(f"Exported {Path(written).name}.", 5000),
+            returned=lambda written: self.status_message.emit(
+                f"Exported {Path(written).name}.", 5000
+            ),
             context=f"Exporting layer '{layer.name}' to {path}",
         )
 
@@ -253,7 +276,8 @@ class Controller(QObject):
 
         folder = Path(folder)
         project = Project(
-            layers=tuple(layer.cloud for layer in self.state.layers), state=self.state.to_project_state()
+            layers=tuple(layer.cloud for layer in self.state.layers),
+            state=self.state.to_project_state(),
         )
 
         def saved(_result, f=folder) -> None:
@@ -283,7 +307,9 @@ class Controller(QObject):
             self.state.restore_project(project.layers, dict(project.state or {}))
             self.project_folder = f
             self.project_folder_changed.emit(str(f))
-            self.status_message.emit(f"Opened project {f.name}: {len(project.layers)} layers.", 5000)
+            self.status_message.emit(
+                f"Opened project {f.name}: {len(project.layers)} layers.", 5000
+            )
 
         return self._run(
             f"Opening project {folder.name}",
@@ -306,13 +332,19 @@ class Controller(QObject):
         try:
             if operation == "voxel":
                 params = preprocess.VoxelParams(voxel_size=float(p["voxel_size"]))
-                fn, args, label = preprocess.voxel_downsample, (cloud, params), f"voxel {params.voxel_size:g} m"
+                fn, args, label = (
+                    preprocess.voxel_downsample,
+                    (cloud, params),
+                    f"voxel {params.voxel_size:g} m",
+                )
                 extra = {"voxel_size": params.voxel_size}
             elif operation == "outliers":
                 params = preprocess.OutlierParams(k=int(p["k"]), alpha=float(p["alpha"]))
 
                 def fn(c, prm, *, progress=None, cancel=None):
-                    return preprocess.remove_statistical_outliers(c, prm, progress=progress, cancel=cancel).cloud
+                    return preprocess.remove_statistical_outliers(
+                        c, prm, progress=progress, cancel=cancel
+                    ).cloud
 
                 args, label = (cloud, params), f"outliers k={params.k} α={params.alpha:g}"
                 extra = {"k": params.k, "alpha": params.alpha}
@@ -321,7 +353,9 @@ class Controller(QObject):
                 labels = cloud.fields.get(BUILDING_CLASS_FIELD)
 
                 def fn(c, prm, *, progress=None, cancel=None, lab=labels):
-                    return preprocess.smooth_gaussian(c, prm, labels=lab, progress=progress, cancel=cancel)
+                    return preprocess.smooth_gaussian(
+                        c, prm, labels=lab, progress=progress, cancel=cancel
+                    )
 
                 args, label = (cloud, params), f"smoothed σ={params.sigma:g} m"
                 extra = {"sigma": params.sigma}
@@ -335,8 +369,14 @@ class Controller(QObject):
             if not self.state.has_layer(parent.id):
                 return
             result = result.replace(name=f"{parent.name} · {text}")
-            self._push_layer(result, f"{op.capitalize()} '{parent.name}'", parent=parent,
-                             operation=op, hide_parent=True, extra=ex)
+            self._push_layer(
+                result,
+                f"{op.capitalize()} '{parent.name}'",
+                parent=parent,
+                operation=op,
+                hide_parent=True,
+                extra=ex,
+            )
             self.status_message.emit(f"{result.name}: {len(result):,} points.", 5000)
 
         return self._run(
@@ -483,7 +523,9 @@ class Controller(QObject):
         if cached is not None and cached[0] == id(layer.cloud.points):
             return cached[1]
         index = _sample_index(len(layer.cloud), PREVIEW_POINTS, layer.id)
-        points = layer.cloud.points if index is None else np.ascontiguousarray(layer.cloud.points[index])
+        points = (
+            layer.cloud.points if index is None else np.ascontiguousarray(layer.cloud.points[index])
+        )
         self._preview_samples[layer.id] = (id(layer.cloud.points), points)
         return points
 

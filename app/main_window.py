@@ -81,17 +81,31 @@ class MainWindow(QMainWindow):
         self.preprocess_panel = PreprocessPanel(self.state)
         self.ransac_panel = RansacPanel(self.state)
         self.legend_panel = LegendPanel(self.state, remember_colour=self.settings.set_class_colour)
-        self.dock_layers = self._dock("Layers", "dock_layers", self.layers_panel, Qt.DockWidgetArea.LeftDockWidgetArea)
+        self.dock_layers = self._dock(
+            "Layers", "dock_layers", self.layers_panel, Qt.DockWidgetArea.LeftDockWidgetArea
+        )
         self.dock_preprocess = self._dock(
-            "Preprocess", "dock_preprocess", self.preprocess_panel, Qt.DockWidgetArea.LeftDockWidgetArea
+            "Preprocess",
+            "dock_preprocess",
+            self.preprocess_panel,
+            Qt.DockWidgetArea.LeftDockWidgetArea,
         )
         self.dock_ransac = self._dock(
-            "RANSAC segmentation", "dock_ransac", self.ransac_panel, Qt.DockWidgetArea.RightDockWidgetArea
+            "RANSAC segmentation",
+            "dock_ransac",
+            self.ransac_panel,
+            Qt.DockWidgetArea.RightDockWidgetArea,
         )
-        self.dock_legend = self._dock("Class legend", "dock_legend", self.legend_panel, Qt.DockWidgetArea.RightDockWidgetArea)
-        self.resizeDocks([self.dock_layers, self.dock_ransac], [300, 360], Qt.Orientation.Horizontal)
-        self.resizeDocks([self.dock_layers, self.dock_preprocess], [330, 420], Qt.Orientation.Vertical)
-        self.resizeDocks([self.dock_ransac, self.dock_legend], [430, 320], Qt.Orientation.Vertical)
+        self.dock_legend = self._dock(
+            "Class legend", "dock_legend", self.legend_panel, Qt.DockWidgetArea.RightDockWidgetArea
+        )
+        self.resizeDocks(
+            [self.dock_layers, self.dock_ransac], [300, 380], Qt.Orientation.Horizontal
+        )
+        self.resizeDocks(
+            [self.dock_layers, self.dock_preprocess], [340, 470], Qt.Orientation.Vertical
+        )
+        self.resizeDocks([self.dock_ransac, self.dock_legend], [390, 420], Qt.Orientation.Vertical)
 
         self._build_status_bar()
         self._build_actions()
@@ -133,7 +147,9 @@ class MainWindow(QMainWindow):
         bar.addPermanentWidget(self.progress_job)
         bar.addPermanentWidget(self.button_cancel)
 
-    def _action(self, text: str, name: str, slot, shortcut=None, tip: str = "", icon: str = "") -> QAction:
+    def _action(
+        self, text: str, name: str, slot, shortcut=None, tip: str = "", icon: str = ""
+    ) -> QAction:
         action = QAction(text, self)
         action.setObjectName(name)
         if shortcut is not None:
@@ -150,47 +166,121 @@ class MainWindow(QMainWindow):
 
     def _build_actions(self) -> None:
         a = self._action
-        self.action_open = a("&Open scan…", "action_open", self.open_dialog, QKeySequence.StandardKey.Open,
-                             "Open point-cloud files", "SP_DialogOpenButton")
-        self.action_open_project = a("Open &project…", "action_open_project", self.open_project_dialog,
-                                     "Ctrl+Shift+O", "Open a BuildScan project folder", "SP_DirOpenIcon")
-        self.action_save_project = a("&Save project", "action_save_project", self.save_project, "Ctrl+S",
-                                     "Save layers, parameters and colours to a project folder", "SP_DialogSaveButton")
-        self.action_save_project_as = a("Save project &as…", "action_save_project_as", self.save_project_as_dialog,
-                                        "Ctrl+Shift+S", "Save the project to a new folder")
-        self.action_export_layer = a("&Export layer…", "action_export_layer", self.export_dialog, "Ctrl+E",
-                                     "Write the current layer (with its classes) to a file", "SP_ArrowDown")
-        self.action_export_screenshot = a("Export screens&hot…", "action_export_screenshot",
-                                          self.screenshot_dialog, "Ctrl+Shift+P", "Save the 3-D view as PNG")
+        self.action_open = a(
+            "&Open scan…",
+            "action_open",
+            self.open_dialog,
+            QKeySequence.StandardKey.Open,
+            "Open point-cloud files",
+            "SP_DialogOpenButton",
+        )
+        self.action_open_project = a(
+            "Open &project…",
+            "action_open_project",
+            self.open_project_dialog,
+            "Ctrl+Shift+O",
+            "Open a BuildScan project folder",
+            "SP_DirOpenIcon",
+        )
+        self.action_save_project = a(
+            "&Save project",
+            "action_save_project",
+            self.save_project,
+            "Ctrl+S",
+            "Save layers, parameters and colours to a project folder",
+            "SP_DialogSaveButton",
+        )
+        self.action_save_project_as = a(
+            "Save project &as…",
+            "action_save_project_as",
+            self.save_project_as_dialog,
+            "Ctrl+Shift+S",
+            "Save the project to a new folder",
+        )
+        self.action_export_layer = a(
+            "&Export layer…",
+            "action_export_layer",
+            self.export_dialog,
+            "Ctrl+E",
+            "Write the current layer (with its classes) to a file",
+            "SP_ArrowDown",
+        )
+        self.action_export_screenshot = a(
+            "Export screens&hot…",
+            "action_export_screenshot",
+            self.screenshot_dialog,
+            "Ctrl+Shift+P",
+            "Save the 3-D view as PNG",
+        )
         self.action_quit = a("&Quit", "action_quit", self.close, QKeySequence.StandardKey.Quit)
         self.action_undo = self.controller.undo_stack.createUndoAction(self, "&Undo")
         self.action_undo.setObjectName("action_undo")
         self.action_undo.setShortcuts([QKeySequence("Ctrl+Z")])
-        self.action_undo.setIcon(self.style().standardIcon(self.style().StandardPixmap.SP_ArrowBack))
+        self.action_undo.setIcon(
+            self.style().standardIcon(self.style().StandardPixmap.SP_ArrowBack)
+        )
         self.action_redo = self.controller.undo_stack.createRedoAction(self, "&Redo")
         self.action_redo.setObjectName("action_redo")
         self.action_redo.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
-        self.action_redo.setIcon(self.style().standardIcon(self.style().StandardPixmap.SP_ArrowForward))
+        self.action_redo.setIcon(
+            self.style().standardIcon(self.style().StandardPixmap.SP_ArrowForward)
+        )
         self.addAction(self.action_undo)
         self.addAction(self.action_redo)
-        self.action_remove_layer = a("Remove layer", "action_remove_layer", self._remove_current_layer,
-                                     QKeySequence.StandardKey.Delete, "Remove the current layer (undoable)")
-        self.action_run_segmentation = a("Run segmentation", "action_run_segmentation",
-                                         self.controller.run_segmentation, "F5",
-                                         "Segment the current layer into floor, walls, columns and roof",
-                                         "SP_MediaPlay")
-        self.action_suggest = a("Suggest thresholds", "action_suggest", self.controller.suggest_thresholds,
-                                None, "Estimate thresholds from the current layer")
-        self.action_cancel = a("Cancel job", "action_cancel", self.controller.cancel_jobs, "Esc",
-                               "Stop the running job", "SP_BrowserStop")
-        self.action_reset_view = a("&Reset view", "action_reset_view", self.viewport.reset_camera, "R",
-                                   "Fit the view to the clouds", "SP_BrowserReload")
-        self.action_point_size_up = a("Larger points", "action_point_size_up",
-                                      lambda: self.state.set_point_size(self.state.point_size + 1), ["+", "="])
-        self.action_point_size_down = a("Smaller points", "action_point_size_down",
-                                        lambda: self.state.set_point_size(self.state.point_size - 1), ["-"])
+        self.action_remove_layer = a(
+            "Remove layer",
+            "action_remove_layer",
+            self._remove_current_layer,
+            QKeySequence.StandardKey.Delete,
+            "Remove the current layer (undoable)",
+        )
+        self.action_run_segmentation = a(
+            "Run segmentation",
+            "action_run_segmentation",
+            self.controller.run_segmentation,
+            "F5",
+            "Segment the current layer into floor, walls, columns and roof",
+            "SP_MediaPlay",
+        )
+        self.action_suggest = a(
+            "Suggest thresholds",
+            "action_suggest",
+            self.controller.suggest_thresholds,
+            None,
+            "Estimate thresholds from the current layer",
+        )
+        self.action_cancel = a(
+            "Cancel job",
+            "action_cancel",
+            self.controller.cancel_jobs,
+            "Esc",
+            "Stop the running job",
+            "SP_BrowserStop",
+        )
+        self.action_reset_view = a(
+            "&Reset view",
+            "action_reset_view",
+            self.viewport.reset_camera,
+            "R",
+            "Fit the view to the clouds",
+            "SP_BrowserReload",
+        )
+        self.action_point_size_up = a(
+            "Larger points",
+            "action_point_size_up",
+            lambda: self.state.set_point_size(self.state.point_size + 1),
+            ["+", "="],
+        )
+        self.action_point_size_down = a(
+            "Smaller points",
+            "action_point_size_down",
+            lambda: self.state.set_point_size(self.state.point_size - 1),
+            ["-"],
+        )
         self.action_about = a("&About BuildScan", "action_about", self.show_about)
-        self.action_shortcuts = a("&Keyboard shortcuts", "action_shortcuts", self.show_shortcuts, "F1")
+        self.action_shortcuts = a(
+            "&Keyboard shortcuts", "action_shortcuts", self.show_shortcuts, "F1"
+        )
 
     def _build_menus(self) -> None:
         menu = self.menuBar()
@@ -243,7 +333,9 @@ class MainWindow(QMainWindow):
         toolbar.addAction(self.action_reset_view)
         for action in (self.action_undo, self.action_redo):
             # Their text names the command ("Undo Segment 'temple'"): too long for a toolbar.
-            toolbar.widgetForAction(action).setToolButtonStyle(Qt.ToolButtonStyle.ToolButtonIconOnly)
+            toolbar.widgetForAction(action).setToolButtonStyle(
+                Qt.ToolButtonStyle.ToolButtonIconOnly
+            )
         self.addToolBar(Qt.ToolBarArea.TopToolBarArea, toolbar)
         self.toolbar = toolbar
 
@@ -315,11 +407,20 @@ class MainWindow(QMainWindow):
             codes = class_counts(labels) if len(labels) else {}
             colours = self.state.class_colours(mode, codes.keys())
             self.viewport.show_classes(
-                layer_id, points, labels, colours, hidden=self.state.hidden_classes(mode), visible=visible
+                layer_id,
+                points,
+                labels,
+                colours,
+                hidden=self.state.hidden_classes(mode),
+                visible=visible,
             )
         elif mode == RGB and RGB in cloud.fields:
-            self.viewport.show_cloud(layer_id, points, rgb=rgb_to_uint8(self._display_field(layer_id, RGB)),
-                                     visible=visible)
+            self.viewport.show_cloud(
+                layer_id,
+                points,
+                rgb=rgb_to_uint8(self._display_field(layer_id, RGB)),
+                visible=visible,
+            )
         else:
             if mode == HEIGHT_MODE or mode not in cloud.fields:
                 scalars, title = points[:, 2], "Height z (m)"
@@ -327,8 +428,15 @@ class MainWindow(QMainWindow):
                 scalars = np.asarray(self._display_field(layer_id, mode), dtype=np.float64)
                 title = "Intensity" if mode == INTENSITY else mode
             cmap = "viridis" if mode == HEIGHT_MODE else "cividis"
-            self.viewport.show_cloud(layer_id, points, scalars=scalars, scalar_title=title, cmap=cmap,
-                                     clim=robust_range(scalars), visible=visible)
+            self.viewport.show_cloud(
+                layer_id,
+                points,
+                scalars=scalars,
+                scalar_title=title,
+                cmap=cmap,
+                clim=robust_range(scalars),
+                visible=visible,
+            )
         self._update_scalar_bar()
         self._update_status()
 
@@ -407,6 +515,9 @@ class MainWindow(QMainWindow):
             f"Preview of {len(preview.points):,} points: {preview.n_planes} planes — {shares}. "
             f"({preview.compute_ms:.0f} ms)"
         )
+        self.legend_panel.show_preview(
+            {c: n for c, n in codes.items() if n}, len(preview.points)
+        )
         if emit:
             self.preview_drawn.emit(latency)
 
@@ -422,6 +533,7 @@ class MainWindow(QMainWindow):
             self.viewport.set_visible(layer.id, layer.visible)
         self._update_scalar_bar()
         self.ransac_panel.set_preview_text("")
+        self.legend_panel.show_preview(None)
 
     # status -----------------------------------------------------------------------
     def _update_status(self) -> None:
@@ -476,7 +588,9 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(message, 10000)
         if self._closed:
             return
-        box = QMessageBox(QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self)
+        box = QMessageBox(
+            QMessageBox.Icon.Warning, title, message, QMessageBox.StandardButton.Ok, self
+        )
         box.setObjectName("message_error")
         if details:
             box.setDetailedText(details)
@@ -520,7 +634,10 @@ class MainWindow(QMainWindow):
         if layer is None:
             self.statusBar().showMessage("No layer to export.", 4000)
             return
-        suggested = str(Path(self.settings.last_folder()) / f"{layer.name.replace(' · ', '_').replace(' ', '_')}.laz")
+        suggested = str(
+            Path(self.settings.last_folder())
+            / f"{layer.name.replace(' · ', '_').replace(' ', '_')}.laz"
+        )
         path, _ = QFileDialog.getSaveFileName(self, "Export layer", suggested, save_dialog_filter())
         if path:
             self.controller.export_layer(layer.id, path)
@@ -532,18 +649,25 @@ class MainWindow(QMainWindow):
             self.controller.save_project(self.controller.project_folder)
 
     def save_project_as_dialog(self) -> None:
-        folder = QFileDialog.getExistingDirectory(self, "Save project to folder", self.settings.last_folder())
+        folder = QFileDialog.getExistingDirectory(
+            self, "Save project to folder", self.settings.last_folder()
+        )
         if folder:
             self.controller.save_project(folder)
 
     def open_project_dialog(self) -> None:
-        folder = QFileDialog.getExistingDirectory(self, "Open project folder", self.settings.last_folder())
+        folder = QFileDialog.getExistingDirectory(
+            self, "Open project folder", self.settings.last_folder()
+        )
         if folder:
             self.controller.open_project(folder)
 
     def screenshot_dialog(self) -> None:
         path, _ = QFileDialog.getSaveFileName(
-            self, "Export screenshot", str(Path(self.settings.last_folder()) / "buildscan.png"), "PNG image (*.png)"
+            self,
+            "Export screenshot",
+            str(Path(self.settings.last_folder()) / "buildscan.png"),
+            "PNG image (*.png)",
         )
         if path:
             self.export_screenshot(path)
@@ -565,23 +689,43 @@ class MainWindow(QMainWindow):
             self.controller.remove_layer(self.state.current_id)
 
     def show_about(self) -> None:
-        box = QMessageBox(QMessageBox.Icon.Information, "About BuildScan",
-                          "<b>BuildScan</b> — point-cloud workbench for buildings.<br>"
-                          "RANSAC planes and height bands split a scan into floor, walls, "
-                          "columns and roof.", QMessageBox.StandardButton.Ok, self)
+        box = QMessageBox(
+            QMessageBox.Icon.Information,
+            "About BuildScan",
+            "<b>BuildScan</b> — point-cloud workbench for buildings.<br>"
+            "RANSAC planes and height bands split a scan into floor, walls, "
+            "columns and roof.",
+            QMessageBox.StandardButton.Ok,
+            self,
+        )
         self.message_box = box
         box.open()
 
     def show_shortcuts(self) -> None:
         rows = [
-            ("Ctrl+O", "Open scan"), ("Ctrl+Shift+O", "Open project"), ("Ctrl+S", "Save project"),
-            ("Ctrl+Shift+S", "Save project as"), ("Ctrl+E", "Export layer"), ("Ctrl+Z", "Undo"),
-            ("Ctrl+Shift+Z / Ctrl+Y", "Redo"), ("F5", "Run segmentation"), ("Esc", "Cancel job"),
-            ("R", "Reset view"), ("+ / −", "Point size"), ("Delete", "Remove layer"),
+            ("Ctrl+O", "Open scan"),
+            ("Ctrl+Shift+O", "Open project"),
+            ("Ctrl+S", "Save project"),
+            ("Ctrl+Shift+S", "Save project as"),
+            ("Ctrl+E", "Export layer"),
+            ("Ctrl+Z", "Undo"),
+            ("Ctrl+Shift+Z / Ctrl+Y", "Redo"),
+            ("F5", "Run segmentation"),
+            ("Esc", "Cancel job"),
+            ("R", "Reset view"),
+            ("+ / −", "Point size"),
+            ("Delete", "Remove layer"),
         ]
-        text = "<table>" + "".join(f"<tr><td><b>{k}</b>&nbsp;&nbsp;</td><td>{v}</td></tr>" for k, v in rows)
-        box = QMessageBox(QMessageBox.Icon.NoIcon, "Keyboard shortcuts", text + "</table>",
-                          QMessageBox.StandardButton.Ok, self)
+        text = "<table>" + "".join(
+            f"<tr><td><b>{k}</b>&nbsp;&nbsp;</td><td>{v}</td></tr>" for k, v in rows
+        )
+        box = QMessageBox(
+            QMessageBox.Icon.NoIcon,
+            "Keyboard shortcuts",
+            text + "</table>",
+            QMessageBox.StandardButton.Ok,
+            self,
+        )
         self.message_box = box
         box.open()
 

@@ -99,7 +99,9 @@ def colouring_choices(cloud: PointCloud) -> list[tuple[str, str]]:
     return choices
 
 
-def choose_display_index(n_points: int, seed: int, limit: int = MAX_DISPLAY_POINTS) -> np.ndarray | None:
+def choose_display_index(
+    n_points: int, seed: int, limit: int = MAX_DISPLAY_POINTS
+) -> np.ndarray | None:
     """Sorted random subset of ``limit`` indices (None when every point fits)."""
     if n_points <= limit:
         return None
@@ -193,7 +195,9 @@ class SessionState(QObject):
             extra=dict(extra or {}),
         )
 
-    def insert_layer(self, layer: Layer, position: int | None = None, *, make_current: bool = True) -> None:
+    def insert_layer(
+        self, layer: Layer, position: int | None = None, *, make_current: bool = True
+    ) -> None:
         if self.has_layer(layer.id):
             return
         if position is None or position > len(self._layers):
@@ -377,7 +381,9 @@ class SessionState(QObject):
             "history": self.history,
         }
 
-    def restore_project(self, clouds: tuple[PointCloud, ...] | list[PointCloud], state: dict) -> None:
+    def restore_project(
+        self, clouds: tuple[PointCloud, ...] | list[PointCloud], state: dict
+    ) -> None:
         """Replace the session with a saved project's clouds and state."""
         self.clear()
         self._class_colours.clear()

@@ -49,7 +49,8 @@ def peak_mb():
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 """
 
-_GUI = """
+_GUI = (
+    """
 import json, statistics, sys, tempfile, time
 from pathlib import Path
 sys.path.insert(0, {repo!r})
@@ -59,7 +60,9 @@ app = QApplication([])
 app.setStyle("Fusion")
 from app.main_window import MainWindow
 from app.settings import AppSettings
-""" + _PEAK + """
+"""
+    + _PEAK
+    + """
 def spin(ms):
     loop = QEventLoop(); QTimer.singleShot(ms, loop.quit); loop.exec()
 def wait(cond, timeout=300.0):
@@ -72,13 +75,15 @@ window = MainWindow(AppSettings(Path(tempfile.mkdtemp()) / "bench.ini"))
 window.setGeometry(0, 0, 1600, 1000)
 window.show()
 spin(300)
-frames = []
+frames, added = [], []
 window.viewport.rendered.connect(lambda: frames.append(time.perf_counter()))
+window.state.layer_added.connect(lambda _id: added.append(time.perf_counter()))
 start = time.perf_counter()
 window.open_files([{path!r}])
 wait(lambda: window.state.layers and frames and frames[-1] > start and not window.controller.busy)
 wait(lambda: not window.viewport._render_timer.isActive())
 load_display = frames[-1] - start
+read_s = added[0] - start
 layer = window.state.current_layer
 t0 = time.perf_counter()
 window._draw_layer(layer.id)
@@ -99,7 +104,7 @@ for i in range({moves} + 1):
 latencies, compute = latencies[1:], compute[1:]  # the first includes the sample's one-off set-up
 print(json.dumps({{
     "points": layer.n_points, "displayed": layer.n_displayed,
-    "load_display_s": load_display, "redraw_s": redraw,
+    "load_display_s": load_display, "read_s": read_s, "redraw_s": redraw,
     "preview_median_ms": statistics.median(latencies), "preview_max_ms": max(latencies),
     "preview_compute_median_ms": statistics.median(compute),
     "preview_points": len(window.controller.preview.points),
@@ -107,8 +112,10 @@ print(json.dumps({{
 }}))
 window.close()
 """
+)
 
-_PEER = """
+_PEER = (
+    """
 import json, statistics, sys, time
 sys.path.insert(0, {repo!r})
 import numpy as np
@@ -119,7 +126,9 @@ from app.state import choose_display_index
 from app.colouring import class_rgb
 from processing.building import BuildingParams, segment_building
 from processing.ransac import PlaneParams
-""" + _PEAK + """
+"""
+    + _PEAK
+    + """
 start = time.perf_counter()
 las = laspy.read({path!r})
 xyz = np.column_stack((las.x, las.y, las.z))
@@ -130,7 +139,7 @@ index = choose_display_index(len(xyz), 1)  # the GUI's first layer has id 1: the
 shown = xyz if index is None else xyz[index]
 colours = rgb if index is None else rgb[index]
 plotter = pv.Plotter(off_screen=False, window_size=(1200, 900))
-plotter.add_points((shown - shift).astype(np.float32), scalars=colours, rgb=True, point_size=2)
+full = plotter.add_points((shown - shift).astype(np.float32), scalars=colours, rgb=True, point_size=2)
 plotter.show(auto_close=False, interactive=False)
 load_display = time.perf_counter() - start
 local = xyz - shift
@@ -139,6 +148,7 @@ sample = local if sample_index is None else np.ascontiguousarray(local[sample_in
 preview = pv.PolyData(sample.astype(np.float32))
 preview["rgb"] = np.zeros((len(sample), 3), np.uint8)
 plotter.add_mesh(preview, scalars="rgb", rgb=True, point_size=3, style="points")
+full.SetVisibility(False)  # as in the GUI: only the preview sample is drawn while previewing
 distances = {distances!r}
 times = []
 for i in range({moves} + 1):
@@ -155,10 +165,13 @@ print(json.dumps({{"read_s": read, "load_display_s": load_display, "displayed": 
                   "peak_mb": peak_mb()}}))
 plotter.close()
 """
+)
 
 
 def run_child(code: str) -> dict:
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=False
+    )
     if result.returncode != 0:
         raise RuntimeError(result.stderr[-4000:])
     return json.loads(result.stdout.strip().splitlines()[-1])
@@ -166,6 +179,7 @@ def run_child(code: str) -> dict:
 
 def main() -> None:
     from bench_load import make_building_scan  # this folder is on sys.path when run as a script
+
     from processing.io import write_scan
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -180,23 +194,42 @@ def main() -> None:
         cloud = make_building_scan(args.points)
         write_scan(cloud, path)
         del cloud
-        print(f"generated {args.points:,} points -> {path.name} ({path.stat().st_size / 1e6:.1f} MB) "
-              f"in {time.perf_counter() - start:.1f} s")
-        values = {"repo": str(REPO), "path": str(path), "moves": MOVES, "distances": DISTANCES, "heights": HEIGHTS}
+        print(
+            f"generated {args.points:,} points -> {path.name} ({path.stat().st_size / 1e6:.1f} MB) "
+            f"in {time.perf_counter() - start:.1f} s"
+        )
+        values = {
+            "repo": str(REPO),
+            "path": str(path),
+            "moves": MOVES,
+            "distances": DISTANCES,
+            "heights": HEIGHTS,
+        }
         gui = run_child(_GUI.format(**values))
         peer = run_child(_PEER.format(**values))
-        print(f"\nBuildScan window ({gui['backend']}), {gui['points']:,} points, {gui['displayed']:,} drawn")
-        print(f"  load + first display   {gui['load_display_s']:8.2f} s   (target < 15 s)")
+        print(
+            f"\nBuildScan window ({gui['backend']}), {gui['points']:,} points, {gui['displayed']:,} drawn"
+        )
+        print(
+            f"  load + first display   {gui['load_display_s']:8.2f} s   (target < 15 s; "
+            f"read on the worker {gui['read_s']:.2f} s)"
+        )
         print(f"  redraw of the layer    {gui['redraw_s']:8.2f} s")
         print(f"  peak memory            {gui['peak_mb']:8.0f} MB  (target < 3000 MB)")
-        print(f"  live preview, median   {gui['preview_median_ms']:8.0f} ms  (target < 150 ms; "
-              f"max {gui['preview_max_ms']:.0f} ms; segmentation of {gui['preview_points']:,} points "
-              f"{gui['preview_compute_median_ms']:.0f} ms)")
+        print(
+            f"  live preview, median   {gui['preview_median_ms']:8.0f} ms  (target < 150 ms; "
+            f"max {gui['preview_max_ms']:.0f} ms; segmentation of {gui['preview_points']:,} points "
+            f"{gui['preview_compute_median_ms']:.0f} ms)"
+        )
         print(f"\nPeer: plain pyvista.Plotter, same {peer['displayed']:,}-point display subset")
-        print(f"  laspy read + add_points + first frame  {peer['load_display_s']:6.2f} s (read {peer['read_s']:.2f} s)")
+        print(
+            f"  laspy read + add_points + first frame  {peer['load_display_s']:6.2f} s (read {peer['read_s']:.2f} s)"
+        )
         print(f"  peak memory                            {peer['peak_mb']:6.0f} MB")
-        print(f"  segment 50k sample + recolour + render {peer['preview_median_ms']:6.0f} ms median "
-              f"(max {peer['preview_max_ms']:.0f} ms)")
+        print(
+            f"  segment 50k sample + recolour + render {peer['preview_median_ms']:6.0f} ms median "
+            f"(max {peer['preview_max_ms']:.0f} ms)"
+        )
         print(json.dumps({"gui": gui, "peer": peer}))
     finally:
         if args.keep:

@@ -64,7 +64,13 @@ def main() -> int:
     )
     params = PlaneParams(distance_threshold=0.05, max_iterations=1000)
     t_ours, (plane, mask) = _timed(lambda run: fit_plane(points, params, rng=run), args.repeats)
+    # Open3D's stopping rule uses probability 0.99999999: the same for ours, for a like-for-like count.
+    strict = PlaneParams(distance_threshold=0.05, max_iterations=1000, confidence=0.99999999)
+    t_strict, (plane_strict, mask_strict) = _timed(
+        lambda run: fit_plane(points, strict, rng=run), args.repeats
+    )
     ours_n, o3d_n = int(mask.sum()), len(o3d_inliers)
+    strict_n = int(mask_strict.sum())
     print()
     print("| single plane (d=0.05, <=1000 it.) | time [ms] | inliers |")
     print("|---|---:|---:|")
@@ -74,7 +80,15 @@ def main() -> int:
         f"| ratio / difference | {t_o3d / t_ours:.1f}x faster | "
         f"{(ours_n - o3d_n) / o3d_n * 100:+.2f} % |"
     )
-    print(f"(our plane used {plane.iterations} hypotheses; normal {np.round(plane.normal, 4)})")
+    print(f"| BuildScan, P = 0.99999999 like Open3D | {t_strict * 1e3:.1f} | {strict_n:,} |")
+    print(
+        f"| ratio / difference | {t_o3d / t_strict:.1f}x faster | "
+        f"{(strict_n - o3d_n) / o3d_n * 100:+.2f} % |"
+    )
+    print(
+        f"(hypotheses: {plane.iterations} at P = 0.95, {plane_strict.iterations} at P = 0.99999999;"
+        f" normal {np.round(plane.normal, 4)})"
+    )
 
     # 2. and 3. Building segmentation.
     geometry = building_geometry(args.kind)
@@ -84,7 +98,9 @@ def main() -> int:
     )
     t_full, seg = _timed(lambda run: segment_building(points, bparams, rng=run), args.repeats)
     oa_full = compare_labels(seg.labels, truth).overall_accuracy
-    pick = np.random.default_rng(1).choice(len(points), min(args.preview, len(points)), replace=False)
+    pick = np.random.default_rng(1).choice(
+        len(points), min(args.preview, len(points)), replace=False
+    )
     preview, preview_truth = points[pick], truth[pick]
     segment_building(preview, bparams, rng=0)  # warm-up: imports, caches
     t_prev, seg_prev = _timed(

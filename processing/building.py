@@ -98,7 +98,9 @@ class BuildingParams:
         and ``planes.min_width`` is used). Default 0.5 m: wider than the strip
         a tangent plane cuts from a 0.5 m column at a 2 cm threshold (0.28 m).
     noise_neighbours
-        k of the isolated-point test, in [2, 64]. Default 8.
+        k of the isolated-point test, in [2, 64]. Default 4 (BuildScan's choice: enough
+        to tell a surface from a lone point, and the k-NN query is the costliest step
+        of the live preview).
     noise_factor
         A non-planar point is noise when its mean k-NN distance exceeds this
         multiple of the typical one (> 1). Default 3.
@@ -112,7 +114,7 @@ class BuildingParams:
     horizontal_tolerance: float = 10.0
     vertical_tolerance: float = 10.0
     min_plane_width: float = 0.5
-    noise_neighbours: int = 8
+    noise_neighbours: int = 4
     noise_factor: float = 3.0
     ground_min_fraction: float = 0.3
 
@@ -145,7 +147,9 @@ class BuildingParams:
             )
         k = self.noise_neighbours
         if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 2 <= k <= 64:
-            raise InvalidParameterError(f"Noise neighbours must be an integer in [2, 64], got {k!r}.")
+            raise InvalidParameterError(
+                f"Noise neighbours must be an integer in [2, 64], got {k!r}."
+            )
         if not (math.isfinite(self.noise_factor) and self.noise_factor > 1.0):
             raise InvalidParameterError(f"Noise factor must be above 1, got {self.noise_factor}.")
         if not (0.0 < self.ground_min_fraction <= 1.0):
@@ -233,7 +237,7 @@ def _noise_mask(
     if len(points) <= k:
         return np.zeros(len(points), dtype=bool)
     check_cancel(cancel)
-    tree = cKDTree(points)
+    tree = cKDTree(points, leafsize=32, balanced_tree=False)
     # Threads cost more than they save below ~10^5 points (and the GUI shares the cores).
     distances, _ = tree.query(points, k=k + 1, workers=-1 if len(points) > 100_000 else 1)
     mean = distances[:, 1:].mean(axis=1)

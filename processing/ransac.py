@@ -12,9 +12,15 @@ What BuildScan adds, for speed (the GUI re-runs this while sliders move):
 
 * hypotheses are scored in vectorised batches on a random subsample of the
   remaining points (``sample_size`` points, float32): first on its first 256
-  points, then the most promising eighth of each batch on the whole subsample
+  points, then the most promising sixteenth of each batch on the whole subsample
   (preemptive scoring, after Nistér's preemptive RANSAC);
-* the few best hypotheses are counted on a 65k-point subset, and the winner is
+* every other hypothesis is local: its second and third points lie within a few
+  ranks of the first along a Z-order (Morton) curve of the subsample, as in
+  NAPSAC (Myatt et al. 2002). Late in the extraction a wall holds a few per cent
+  of the remaining points, and uniform triples (success t^3) rarely hit it while
+  the slivers of columns keep winning. ``k`` still follows the paper's formula;
+  half of the draws are uniform, as the formula assumes;
+* the few best hypotheses are counted on a 16k-point subset, and the winner is
   refined there by least squares (the smallest eigenvector of the covariance of
   the points within twice the threshold, then within the threshold), keeping a
   refit when it does not lose inliers; only the final plane is counted on all
@@ -26,12 +32,21 @@ What BuildScan adds, for speed (the GUI re-runs this while sliders move):
 Optional guard against slivers (``min_width``): a RANSAC plane is infinite, so
 a plane tangent to a row of cylindrical columns collects a narrow strip from
 each column, and one through scattered outliers collects isolated points. With
-``min_width > 0`` each plane's inliers are rasterised in the plane (cell about
-two point spacings) and the occupancy image is morphologically opened with a
-``min_width`` square: inliers in regions narrower than ``min_width`` are given
-back to the pool, and a plane left with fewer than ``min_inliers`` is rejected
-(its points stay unassigned and are no longer searched). Classic RANSAC is
-``min_width = 0``.
+``min_width > 0`` each plane's inliers are rasterised in the plane (cells of
+about 2.5 point spacings, at least ``min_width / 3``; the spacing comes from
+in-plane nearest-neighbour distances, capped at 1.5x that of the planes found
+before because inliers on curves look sparse) and the occupancy image is
+morphologically opened with a square ``min_width`` wide (plus one cell, since a
+strip can straddle a cell boundary): inliers in narrower regions go back to the
+pool. A plane left with fewer than ``min_inliers`` is a rejected sliver: it is
+tried after one least-squares refit (a slightly tilted hypothesis cuts only a
+strip out of a wall), and its points, with those within ``2 x threshold`` of
+it (the neighbouring strip of the same columns), leave the search.
+Extraction also ends after ``max_rejections`` slivers in all or
+``max_rejections_in_a_row`` in a row. Finally, unassigned points within the
+threshold of a plane and inside its opened footprint are given to it, which
+returns the lines a rejected sliver took out of the walls it crossed.
+Classic RANSAC is ``min_width = 0`` (the default).
 
 Examples
 --------
@@ -67,10 +82,17 @@ _FIRST_BATCH = 256
 _BATCH = 1024
 #: Points of the subsample every hypothesis is scored on first.
 _STAGE1_POINTS = 256
+#: Local hypotheses take their 2nd and 3rd points this many ranks (Morton order) away.
+_LOCAL_WINDOW = 12
 #: Hypotheses counted on the verification subset at the end of a search.
 _FINALISTS = 3
 #: Points of the verification subset finalists and refits are judged on.
-_VERIFY_POINTS = 65_536
+_VERIFY_POINTS = 16_384
+#: Planes with fewer inliers than this use the spacing of the planes found before.
+_MEASURED_PLANE = 2000
+#: Around a rejected sliver, points within this many thresholds leave the search
+#: (1: too many slivers are tried; 5: walls lose too much to the bands).
+_SLIVER_BAND = 2.0
 #: Largest occupancy image (cells) the sliver guard builds for one plane.
 _MAX_GRID_CELLS = 4_000_000
 
@@ -109,8 +131,8 @@ class PlaneParams:
         (>= 1). Default 60 (BuildScan's choice: twice ``max_planes``; a temple
         has ~30 narrow steps, nosings and column strips).
     max_rejections_in_a_row
-        ... or this many in a row (>= 1). Default 12 (BuildScan's choice: on the
-        generated temple at 50k-1M points no real plane came after 9 in a row).
+        ... or this many in a row (>= 1). Default 6 (BuildScan's choice: on the
+        generated temple at 50k-1M points no real plane came after 3 in a row).
     """
 
     distance_threshold: float = 0.1
@@ -122,7 +144,7 @@ class PlaneParams:
     min_width: float = 0.0
     refine_iterations: int = 2
     max_rejections: int = 60
-    max_rejections_in_a_row: int = 12
+    max_rejections_in_a_row: int = 6
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.distance_threshold) and self.distance_threshold > 0):
@@ -285,6 +307,24 @@ def _count_within(
     return (dist <= thr).view(np.uint8).sum(axis=1, dtype=np.int32)
 
 
+def _spread_bits(values: np.ndarray) -> np.ndarray:
+    """Put the 10 low bits of each value at every third bit position."""
+    v = values.astype(np.uint32)
+    v = (v | (v << 16)) & np.uint32(0x030000FF)
+    v = (v | (v << 8)) & np.uint32(0x0300F00F)
+    v = (v | (v << 4)) & np.uint32(0x030C30C3)
+    return (v | (v << 2)) & np.uint32(0x09249249)
+
+
+def _morton_order(points: np.ndarray) -> np.ndarray:
+    """Indices of ``points`` sorted along a Z-order curve (nearby points, nearby ranks)."""
+    low = points.min(axis=0)
+    span = float((points.max(axis=0) - low).max()) or 1.0
+    q = ((points - low) * (1023.0 / span)).astype(np.uint32)
+    code = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
+    return np.argsort(code, kind="stable")
+
+
 def _search(
     sub: np.ndarray,
     params: PlaneParams,
@@ -294,6 +334,7 @@ def _search(
     """Score hypotheses on the float32 subsample; return finalists (normals, offsets) and trials."""
     n_sub = len(sub)
     thr = np.float32(params.distance_threshold)
+    order = _morton_order(sub)
     stage1 = sub[: min(_STAGE1_POINTS, n_sub)].T.copy()
     sub_t = sub.T.copy()
     best_normals = np.zeros((0, 3), dtype=np.float32)
@@ -307,6 +348,15 @@ def _search(
         size = min(_FIRST_BATCH if trials == 0 else _BATCH, needed - trials)
         trials += size
         pick = rng.integers(0, n_sub, (size, 3))
+        # Every other hypothesis draws its second and third points from near the first
+        # (in Morton order): late in the extraction a wall holds a few % of the points,
+        # and t^3 uniform draws would rarely hit it while slivers keep winning.
+        local = pick[1::2]
+        steps = rng.integers(1, _LOCAL_WINDOW + 1, (len(local), 2)) * rng.choice(
+            np.array([-1, 1]), (len(local), 2)
+        )
+        local[:, 1:] = np.clip(local[:, :1] + steps, 0, n_sub - 1)
+        pick[1::2] = order[local]
         a = sub[pick[:, 0]]
         normals = np.cross(sub[pick[:, 1]] - a, sub[pick[:, 2]] - a)
         lengths = np.sqrt(np.einsum("ij,ij->i", normals, normals))
@@ -317,7 +367,7 @@ def _search(
         offsets = -np.einsum("ij,ij->i", normals, a[good])
         # Stage 1: every hypothesis on the first points of the subsample.
         first = _count_within(normals @ stage1, offsets, thr)
-        keep = max(4, len(normals) // 8)
+        keep = max(4, len(normals) // 16)
         if keep < len(normals):
             top = np.argpartition(first, len(normals) - keep)[-keep:]
             normals, offsets = normals[top], offsets[top]
@@ -366,14 +416,18 @@ def _verification_set(pool: _Pool, rng: np.random.Generator) -> np.ndarray:
 
 
 def _refine(
-    verify: np.ndarray, normal: np.ndarray, offset: float, params: PlaneParams
+    verify: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    params: PlaneParams,
+    iterations: int | None = None,
 ) -> tuple[np.ndarray, float]:
     """Least-squares refits of a plane, judged on the verification set."""
     thr = params.distance_threshold
     everyone = np.ones(len(verify), dtype=bool)
     mask = _inliers(verify, everyone, normal, offset, thr)
     count = int(np.count_nonzero(mask))
-    for _ in range(params.refine_iterations):
+    for _ in range(params.refine_iterations if iterations is None else iterations):
         if count < 3:
             break
         # Fit to the points within twice the threshold: a slightly tilted hypothesis
@@ -399,8 +453,8 @@ def _best_plane(
     rng: np.random.Generator,
     cancel: CancelFlag | None,
     refine: bool = True,
-) -> tuple[np.ndarray, float, np.ndarray, int] | None:
-    """One RANSAC search on the pool: (normal, offset, compact inlier mask, trials)."""
+) -> tuple[np.ndarray, float, np.ndarray, int, np.ndarray] | None:
+    """One RANSAC search: (normal, offset, compact inlier mask, trials, verification set)."""
     sub_index = pool.sample(params.sample_size, rng)
     if len(sub_index) < 3:
         return None
@@ -414,10 +468,10 @@ def _best_plane(
     counts = _count_within(verify @ normals.T.astype(np.float32), offsets, thr, offsets)
     pick = int(np.argmax(counts))
     normal, offset = normals[pick].astype(np.float64), float(offsets[pick])
-    if refine:
-        normal, offset = _refine(verify, normal, offset, params)
+    normal, offset = _refine(verify, normal, offset, params, None if refine else 1)
     check_cancel(cancel)
-    return normal, offset, _inliers(pool.points, pool.alive, normal, offset, thr), trials
+    mask = _inliers(pool.points, pool.alive, normal, offset, thr)
+    return normal, offset, mask, trials, verify
 
 
 def _plane_basis(normal: np.ndarray) -> np.ndarray:
@@ -446,7 +500,9 @@ def _plane_spacing(uv: np.ndarray, rng: np.random.Generator) -> float:
     if not len(nearest):
         return float("nan")
     # Median nearest-neighbour distance of a uniform 2-D density rho is sqrt(ln 2 / (pi rho)).
-    return float(np.median(nearest)) / math.sqrt(math.log(2.0) / math.pi) * math.sqrt(len(subset) / n)
+    return (
+        float(np.median(nearest)) / math.sqrt(math.log(2.0) / math.pi) * math.sqrt(len(subset) / n)
+    )
 
 
 def _wide_part(
@@ -463,7 +519,11 @@ def _wide_part(
     uv = points @ basis.T
     low = uv.min(axis=0)
     extent = np.maximum(uv.max(axis=0) - low, 1e-9)
-    spacing = _plane_spacing(uv, rng)
+    if math.isfinite(reference_spacing) and len(uv) < _MEASURED_PLANE:
+        # Small planes (mostly slivers) take the scan's spacing: measuring costs more.
+        spacing = reference_spacing
+    else:
+        spacing = _plane_spacing(uv, rng)
     if math.isfinite(reference_spacing) and not spacing <= 1.5 * reference_spacing:
         # Inliers on curves (a plane slicing columns) look sparse; real planes of
         # one scan differ less in density than that.
@@ -512,7 +572,12 @@ def _oriented(normal: np.ndarray, offset: float) -> tuple[np.ndarray, float]:
 
 
 def _make_plane(
-    points: np.ndarray, centre: np.ndarray, normal: np.ndarray, offset: float, trials: int, spacing: float
+    points: np.ndarray,
+    centre: np.ndarray,
+    normal: np.ndarray,
+    offset: float,
+    trials: int,
+    spacing: float,
 ) -> Plane:
     """Plane from centred-frame parameters, re-expressed in local coordinates."""
     normal, offset = _oriented(normal, offset)
@@ -569,7 +634,7 @@ def fit_plane(
     found = _best_plane(pool, params, generator, cancel)
     if found is None:
         raise InvalidCloudError("Plane fitting: the points are collinear or coincident.")
-    normal, offset, mask, trials = found
+    normal, offset, mask, trials, _ = found
     plane = _make_plane(pool.points[mask], pool.centre, normal, offset, trials, float("nan"))
     full = np.zeros(len(xyz), dtype=bool)
     full[pool.index[mask]] = True
@@ -672,11 +737,12 @@ def segment_planes(
     ):
         check_cancel(cancel)
         guarded = params.min_width > 0
-        # With the guard on, slivers are rejected before the (wasted) refit.
+        # With the guard on, slivers are rejected after one refit (a tilted hypothesis
+        # cuts a strip out of a wall) but before the full refinement.
         found = _best_plane(pool, params, generator, cancel, refine=not guarded)
         if found is None:
             break
-        normal, offset, mask, trials = found
+        normal, offset, mask, trials, verify = found
         inliers = np.flatnonzero(mask)
         if len(inliers) < params.min_inliers:
             break
@@ -687,13 +753,18 @@ def segment_planes(
                 pool.points[inliers], normal, params.min_width, generator, reference
             )
             if np.count_nonzero(wide) < params.min_inliers:
-                # A sliver (column faces, scattered outliers): never search these points again.
-                pool.kill(inliers)
+                # A sliver (column faces, scattered outliers): never search these points
+                # again, nor those just beside it, which would make the next sliver (the
+                # neighbouring strip of the same columns). Real planes crossing the band
+                # get their points back at the end (_reclaim).
+                band = _inliers(pool.points, pool.alive, normal, offset, _SLIVER_BAND * thr)
+                pool.kill(np.flatnonzero(band))
                 rejected += 1
                 in_a_row += 1
                 continue
-            normal, offset = _refine(_verification_set(pool, generator), normal, offset, params)
+            normal, offset = _refine(verify, normal, offset, params)
             inliers = np.flatnonzero(_inliers(pool.points, pool.alive, normal, offset, thr))
+            # The refit can turn a strip of a wall into the whole wall: measure again.
             wide, spacing, footprint = _wide_part(
                 pool.points[inliers], normal, params.min_width, generator, reference
             )

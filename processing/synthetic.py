@@ -62,9 +62,11 @@ class BuildingGeometry:
 
     def height_thresholds(self, margin: float = 0.02) -> tuple[float, ...]:
         """Thresholds just below the platform top (if any) and the roof underside."""
-        levels = [self.platform_top, self.roof_underside] if self.platform_top > 0 else [
-            self.roof_underside
-        ]
+        levels = (
+            [self.platform_top, self.roof_underside]
+            if self.platform_top > 0
+            else [self.roof_underside]
+        )
         return tuple(level - margin for level in levels)
 
 
@@ -293,8 +295,9 @@ def generate_building(
     truth = np.concatenate(labels + [np.full(n_outliers, BuildingClass.NOISE, dtype=np.int32)])
     fields = {
         RGB: np.clip(np.concatenate([rgb, out_rgb]), 0, 255).astype(np.uint8)[order],
-        INTENSITY: np.clip(np.concatenate([intensity, out_intensity]), 0, 1)
-        .astype(np.float32)[order],
+        INTENSITY: np.clip(np.concatenate([intensity, out_intensity]), 0, 1).astype(np.float32)[
+            order
+        ],
         TRUTH: truth[order],
     }
     names = {TRUTH: {int(k): v for k, v in BUILDING_CLASS_NAMES.items()}}

@@ -145,7 +145,11 @@ def suggest_thresholds(
     # Neighbourhoods are taken in the full-density cloud (up to 4x the sample) so that
     # the local fit spans little curvature.
     dense_size = min(len(xyz), 4 * sample)
-    dense = xyz if dense_size == len(xyz) else xyz[generator.choice(len(xyz), dense_size, replace=False)]
+    dense = (
+        xyz
+        if dense_size == len(xyz)
+        else xyz[generator.choice(len(xyz), dense_size, replace=False)]
+    )
     queries = pts[generator.choice(len(pts), min(_QUERIES, len(pts)), replace=False)]
     sigma, normals = _local_fits(dense, queries)
     noise = float(np.median(sigma))
@@ -157,7 +161,9 @@ def suggest_thresholds(
     # Heights above the ground plane found as segment_building finds it.
     seg = segment_planes(
         pts,
-        PlaneParams(distance_threshold=distance, max_planes=8, min_inliers=max(50, len(pts) // 200)),
+        PlaneParams(
+            distance_threshold=distance, max_planes=8, min_inliers=max(50, len(pts) // 200)
+        ),
         rng=generator,
     )
     kinds = _plane_kinds(seg.planes, BuildingParams())

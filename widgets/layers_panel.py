@@ -52,7 +52,9 @@ class LayersPanel(QWidget):
         self.list_layers.itemChanged.connect(self._on_item_checked)
 
         self.combo_colour_by = QComboBox(objectName="combo_colour_by")
-        self.combo_colour_by.setToolTip("Colour the current layer by RGB, height, intensity, a class or any field.")
+        self.combo_colour_by.setToolTip(
+            "Colour the current layer by RGB, height, intensity, a class or any field."
+        )
         self.combo_colour_by.currentIndexChanged.connect(self._on_colour_by_edited)
         self.spin_point_size = QDoubleSpinBox(objectName="spin_point_size")
         self.spin_point_size.setRange(1.0, 20.0)
@@ -170,11 +172,15 @@ class LayersPanel(QWidget):
             if layer is not None:
                 for mode, label in colouring_choices(layer.cloud):
                     self.combo_colour_by.addItem(label, mode)
-                self.combo_colour_by.setCurrentIndex(max(self.combo_colour_by.findData(layer.colour_by), 0))
+                self.combo_colour_by.setCurrentIndex(
+                    max(self.combo_colour_by.findData(layer.colour_by), 0)
+                )
         self.combo_colour_by.setEnabled(layer is not None)
         self.button_remove_layer.setEnabled(layer is not None)
         if layer is None:
-            self.label_points.setText("No layer. Open a scan with File ▸ Open (Ctrl+O) or drop it here.")
+            self.label_points.setText(
+                "No layer. Open a scan with File ▸ Open (Ctrl+O) or drop it here."
+            )
         elif layer.display_index is not None:
             self.label_points.setText(
                 f"{layer.n_points:,} points; showing a random {layer.n_displayed:,} for speed."
@@ -192,7 +198,9 @@ class LayersPanel(QWidget):
                 item.setToolTip(tip)
                 item.setData(LAYER_ID_ROLE, layer.id)
                 item.setFlags(item.flags() | Qt.ItemFlag.ItemIsUserCheckable)
-                item.setCheckState(Qt.CheckState.Checked if layer.visible else Qt.CheckState.Unchecked)
+                item.setCheckState(
+                    Qt.CheckState.Checked if layer.visible else Qt.CheckState.Unchecked
+                )
                 self.list_layers.addItem(item)
             self.list_layers.setCurrentItem(self._item_for(self.state.current_id))
         with QSignalBlocker(self.spin_point_size):

@@ -64,6 +64,7 @@ class LegendPanel(QWidget):
         self.counts: dict[int, int] = {}
         self._counts_key: tuple | None = None
         self.colour_dialog: QColorDialog | None = None
+        self._preview: tuple[dict[int, int], int] | None = None
 
         self.label_legend_title = QLabel("", objectName="label_legend_title")
         self.label_legend_title.setWordWrap(True)
@@ -152,9 +153,17 @@ class LegendPanel(QWidget):
             self._counts_key = key
         return self.counts
 
+    def show_preview(self, counts: dict[int, int] | None, n_points: int = 0) -> None:
+        """Describe the live preview's classes (``None``: back to the current layer's)."""
+        self._preview = None if counts is None else (dict(counts), int(n_points))
+        self._sync_from_state()
+
     def _sync_from_state(self) -> None:
         layer = self.state.current_layer
         self.field = legend_field(layer)
+        preview = self._preview
+        if preview is not None and layer is not None:
+            self.field = BUILDING_CLASS_FIELD
         with QSignalBlocker(self.table_legend):
             self.table_legend.setRowCount(0)
             if layer is None or self.field is None:
@@ -164,19 +173,29 @@ class LegendPanel(QWidget):
                     "No classes yet: run the segmentation (F5) or colour a layer by a class field."
                 )
                 return
-            counts = self._current_counts(layer, self.field)
-            total = max(sum(counts.values()), 1)
+            if preview is not None:
+                counts = preview[0]
+                total = max(sum(counts.values()), 1)
+                self.label_legend_title.setText(
+                    f"<b>Live preview</b> of {layer.name}: {len(counts)} classes on a "
+                    f"{preview[1]:,}-point sample (Run for the whole cloud)"
+                )
+            else:
+                counts = self._current_counts(layer, self.field)
+                total = max(sum(counts.values()), 1)
+                self.label_legend_title.setText(
+                    f"<b>{layer.name}</b> — {self.field}: {len(counts)} classes, {total:,} points"
+                )
             hidden = self.state.hidden_classes(self.field)
-            self.label_legend_title.setText(
-                f"<b>{layer.name}</b> — {self.field}: {len(counts)} classes, {total:,} points"
-            )
             self.table_legend.setRowCount(len(counts))
             for row, (code, count) in enumerate(counts.items()):
                 rgb = self.state.class_colour(self.field, code)
                 name = self.state.class_name(self.field, code, layer)
                 show = QTableWidgetItem()
                 show.setFlags(Qt.ItemFlag.ItemIsUserCheckable | Qt.ItemFlag.ItemIsEnabled)
-                show.setCheckState(Qt.CheckState.Unchecked if code in hidden else Qt.CheckState.Checked)
+                show.setCheckState(
+                    Qt.CheckState.Unchecked if code in hidden else Qt.CheckState.Checked
+                )
                 show.setData(CODE_ROLE, code)
                 show.setToolTip("Show or hide these points")
                 self.table_legend.setItem(row, COLUMN_SHOW, show)
@@ -191,11 +210,15 @@ class LegendPanel(QWidget):
                 name_item.setData(CODE_ROLE, code)
                 self.table_legend.setItem(row, COLUMN_NAME, name_item)
                 count_item = QTableWidgetItem(f"{count:,}")
-                count_item.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+                count_item.setTextAlignment(
+                    Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter
+                )
                 count_item.setData(CODE_ROLE, count)
                 self.table_legend.setItem(row, COLUMN_COUNT, count_item)
                 share_item = QTableWidgetItem(f"{100.0 * count / total:.1f} %")
-                share_item.setTextAlignment(Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter)
+                share_item.setTextAlignment(
+                    Qt.AlignmentFlag.AlignRight | Qt.AlignmentFlag.AlignVCenter
+                )
                 self.table_legend.setItem(row, COLUMN_SHARE, share_item)
             self.table_legend.resizeRowsToContents()
 
@@ -210,7 +233,8 @@ class LegendPanel(QWidget):
                     "name": self.table_legend.item(row, COLUMN_NAME).text(),
                     "count": int(self.table_legend.item(row, COLUMN_COUNT).data(CODE_ROLE)),
                     "share": self.table_legend.item(row, COLUMN_SHARE).text(),
-                    "shown": self.table_legend.item(row, COLUMN_SHOW).checkState() == Qt.CheckState.Checked,
+                    "shown": self.table_legend.item(row, COLUMN_SHOW).checkState()
+                    == Qt.CheckState.Checked,
                 }
             )
         return result

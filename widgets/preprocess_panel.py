@@ -19,7 +19,9 @@ SECTION = "preprocess"
 OPERATIONS = ("voxel", "outliers", "smoothing")
 
 
-def _double(name: str, low: float, high: float, step: float, decimals: int, suffix: str = "") -> QDoubleSpinBox:
+def _double(
+    name: str, low: float, high: float, step: float, decimals: int, suffix: str = ""
+) -> QDoubleSpinBox:
     spin = QDoubleSpinBox(objectName=name)
     spin.setRange(low, high)
     spin.setSingleStep(step)
@@ -45,7 +47,9 @@ class PreprocessPanel(QWidget):
         self._busy = False
 
         self.spin_voxel_size = _double("spin_voxel_size", 0.001, 10.0, 0.005, 3, " m")
-        self.spin_voxel_size.setToolTip("Edge of the voxel grid; one averaged point per voxel (PAPERS.md §3: 1 cm).")
+        self.spin_voxel_size.setToolTip(
+            "Edge of the voxel grid; one averaged point per voxel (PAPERS.md §3: 1 cm)."
+        )
         self.spin_voxel_size.valueChanged.connect(lambda v: self._edit(voxel_size=float(v)))
         self.button_run_voxel = QPushButton("Downsample", objectName="button_run_voxel")
         voxel_box = QGroupBox("Voxel downsampling")
@@ -60,7 +64,9 @@ class PreprocessPanel(QWidget):
         self.spin_outlier_k.setToolTip("Neighbours per point for the mean distance d_i.")
         self.spin_outlier_k.valueChanged.connect(lambda v: self._edit(k=int(v)))
         self.spin_outlier_alpha = _double("spin_outlier_alpha", 0.1, 10.0, 0.1, 2)
-        self.spin_outlier_alpha.setToolTip("Points with d_i beyond mean + α·std are noise (PAPERS.md §1).")
+        self.spin_outlier_alpha.setToolTip(
+            "Points with d_i beyond mean + α·std are noise (PAPERS.md §1)."
+        )
         self.spin_outlier_alpha.valueChanged.connect(lambda v: self._edit(alpha=float(v)))
         self.button_run_outliers = QPushButton("Remove outliers", objectName="button_run_outliers")
         outlier_box = QGroupBox("Statistical outlier removal")
@@ -70,7 +76,9 @@ class PreprocessPanel(QWidget):
         outlier_form.addRow(self.button_run_outliers)
 
         self.spin_smoothing_sigma = _double("spin_smoothing_sigma", 0.001, 5.0, 0.005, 3, " m")
-        self.spin_smoothing_sigma.setToolTip("Width σ of the Gaussian that averages each point's neighbours.")
+        self.spin_smoothing_sigma.setToolTip(
+            "Width σ of the Gaussian that averages each point's neighbours."
+        )
         self.spin_smoothing_sigma.valueChanged.connect(lambda v: self._edit(sigma=float(v)))
         self.button_run_smoothing = QPushButton("Smooth", objectName="button_run_smoothing")
         smooth_box = QGroupBox("Gaussian smoothing")

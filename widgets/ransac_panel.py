@@ -66,7 +66,9 @@ class RansacPanel(QWidget):
         self.confidence.setRange(0.5, 0.9999)
         self.confidence.setDecimals(4)
         self.confidence.setSingleStep(0.01)
-        self.confidence.setToolTip("Probability P that RANSAC finds the best plane; sets the trial count.")
+        self.confidence.setToolTip(
+            "Probability P that RANSAC finds the best plane; sets the trial count."
+        )
         self.confidence.valueChanged.connect(lambda v: self._edit(confidence=float(v)))
         for spin in (self.min_inliers, self.max_planes, self.confidence):
             spin.setKeyboardTracking(False)
@@ -95,7 +97,9 @@ class RansacPanel(QWidget):
         )
         self.check_live_preview.toggled.connect(lambda on: self._edit(live_preview=bool(on)))
         self.label_preview = QLabel("", objectName="label_preview")
-        self.label_preview.setStyleSheet("color: palette(mid);")
+        font = self.label_preview.font()
+        font.setItalic(True)
+        self.label_preview.setFont(font)
         self.label_preview.setWordWrap(True)
 
         self.button_suggest = QPushButton("Suggest", objectName="button_suggest")
@@ -104,7 +108,9 @@ class RansacPanel(QWidget):
             "height bands from the height histogram of the current layer."
         )
         self.button_suggest.clicked.connect(self.suggest_requested)
-        self.button_run_segmentation = QPushButton("Run segmentation", objectName="button_run_segmentation")
+        self.button_run_segmentation = QPushButton(
+            "Run segmentation", objectName="button_run_segmentation"
+        )
         self.button_run_segmentation.setToolTip("Segment the whole layer (F5).")
         self.button_run_segmentation.setDefault(True)
         self.button_run_segmentation.clicked.connect(self.run_requested)

@@ -203,6 +203,7 @@ class Viewport(QWidget):
             "lighting": False,
             "reset_camera": False,
             "pickable": False,
+            "render": False,
         }
         if mode == "rgb":
             mesh.point_data["rgb"] = np.ascontiguousarray(rgb, dtype=np.uint8)
@@ -332,17 +333,25 @@ class Viewport(QWidget):
     def reset_camera(self, *, render: bool = True) -> None:
         if self._closed:
             return
-        self.plotter.view_isometric(render=False)
-        self.plotter.reset_camera(render=False)
+        # Plotter.reset_camera renders whatever its argument says (pyvista 0.49); a
+        # software-rendered frame of 3M points costs seconds, so go to the renderer.
+        renderer = self.plotter.renderer
+        renderer.view_isometric(render=False)
+        renderer.reset_camera(render=False)
         with contextlib.suppress(Exception):
-            self.plotter.camera.zoom(1.1)
+            renderer.camera.is_set = True
+        self._camera().Zoom(1.15)
         if render:
             self.request_render()
+
+    def _camera(self):
+        # Plotter.camera renders on first access (pyvista 0.49): use the renderer's.
+        return self.plotter.renderer.camera
 
     def orbit(self, azimuth: float, elevation: float) -> None:
         if self._closed:
             return
-        camera = self.plotter.camera
+        camera = self._camera()
         camera.Azimuth(azimuth)
         camera.Elevation(elevation)
         camera.OrthogonalizeViewUp()
@@ -352,7 +361,7 @@ class Viewport(QWidget):
     def pan(self, dx: float, dy: float) -> None:
         if self._closed:
             return
-        camera = self.plotter.camera
+        camera = self._camera()
         focal = np.array(camera.GetFocalPoint())
         position = np.array(camera.GetPosition())
         distance = np.linalg.norm(position - focal)
@@ -369,7 +378,7 @@ class Viewport(QWidget):
     def zoom(self, factor: float) -> None:
         if self._closed:
             return
-        self.plotter.camera.Zoom(float(factor))
+        self._camera().Zoom(float(factor))
         self.request_render()
 
     # rendering --------------------------------------------------------------------

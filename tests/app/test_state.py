@@ -83,7 +83,9 @@ def test_parameters_announce_only_real_changes(qtbot):
     heights.append(99.0)  # a copy: editing it does not change the state
     assert 99.0 not in state.parameters("ransac")["height_thresholds"]
     state.load_parameters({"ransac": {"max_planes": 7, "bogus": 1}, "unknown": {}})
-    assert state.parameters("ransac")["max_planes"] == 7 and "bogus" not in state.parameters("ransac")
+    assert state.parameters("ransac")["max_planes"] == 7 and "bogus" not in state.parameters(
+        "ransac"
+    )
 
 
 def test_undo_redo_of_layer_commands_never_loses_data(qtbot):
@@ -92,13 +94,17 @@ def test_undo_redo_of_layer_commands_never_loses_data(qtbot):
     base = state.new_layer(cloud(name="base"))
     stack.push(AddLayerCommand(state, base, "open"))
     labels = np.arange(100, dtype=np.int32) % 3
-    result = state.new_layer(base.cloud.with_field(BUILDING_CLASS_FIELD, labels, {0: "a"}), parent_id=base.id)
+    result = state.new_layer(
+        base.cloud.with_field(BUILDING_CLASS_FIELD, labels, {0: "a"}), parent_id=base.id
+    )
     stack.push(AddLayerCommand(state, result, "segment", hide_parent=True))
     assert [lay.id for lay in state.layers] == [base.id, result.id] and not base.visible
     stack.undo()
     assert [lay.id for lay in state.layers] == [base.id] and base.visible
     stack.redo()
-    assert state.layer(result.id) is result and result.cloud.fields[BUILDING_CLASS_FIELD] is not None
+    assert (
+        state.layer(result.id) is result and result.cloud.fields[BUILDING_CLASS_FIELD] is not None
+    )
     stack.push(RemoveLayerCommand(state, base.id))
     assert not state.has_layer(base.id)
     stack.undo()
@@ -114,8 +120,13 @@ def test_project_state_round_trips(qtbot):
     state = SessionState()
     a = state.add_cloud(cloud(name="a"))
     labels = np.arange(100, dtype=np.int32) % 2 + 64
-    b = state.add_cloud(a.cloud.with_field(BUILDING_CLASS_FIELD, labels, {64: "Base", 65: "Wall"}).replace(name="b"),
-                        parent_id=a.id, operation="segmentation")
+    b = state.add_cloud(
+        a.cloud.with_field(BUILDING_CLASS_FIELD, labels, {64: "Base", 65: "Wall"}).replace(
+            name="b"
+        ),
+        parent_id=a.id,
+        operation="segmentation",
+    )
     state.set_visible(a.id, False)
     state.set_colour_by(b.id, "@height")
     state.set_class_colour(BUILDING_CLASS_FIELD, 65, (10, 20, 30))
@@ -131,7 +142,9 @@ def test_project_state_round_trips(qtbot):
     other.restore_project([a.cloud, b.cloud], saved)
     assert [lay.name for lay in other.layers] == ["a", "b"]
     assert [lay.visible for lay in other.layers] == [False, True]
-    assert other.layers[1].colour_by == "@height" and other.layers[1].parent_id == other.layers[0].id
+    assert (
+        other.layers[1].colour_by == "@height" and other.layers[1].parent_id == other.layers[0].id
+    )
     assert other.current_layer.name == "b"
     assert other.class_colour(BUILDING_CLASS_FIELD, 65) == (10, 20, 30)
     assert other.hidden_classes(BUILDING_CLASS_FIELD) == {64}

@@ -34,8 +34,12 @@ def pool(qtbot):
 def test_a_worker_returns_its_result_on_the_gui_thread(qtbot, pool):
     worker = Worker(slow_sum, 10, delay=0.0)
     seen = {}
-    worker.signals.returned.connect(lambda value: seen.update(value=value, thread=threading.current_thread()))
-    with qtbot.waitSignals([worker.signals.started, worker.signals.returned, worker.signals.finished], timeout=5000):
+    worker.signals.returned.connect(
+        lambda value: seen.update(value=value, thread=threading.current_thread())
+    )
+    with qtbot.waitSignals(
+        [worker.signals.started, worker.signals.returned, worker.signals.finished], timeout=5000
+    ):
         pool.start(worker)
     assert seen["value"] == 45 and seen["thread"] is threading.main_thread()
     assert worker.state == "returned"
@@ -98,9 +102,11 @@ def test_a_result_arriving_after_cancel_is_dropped(qtbot, pool):
 
 def test_untracked_previews_do_not_make_the_pool_busy(qtbot, pool):
     worker = Worker(slow_sum, 5, delay=0.0)
-    with qtbot.assertNotEmitted(pool.busy_changed):
-        with qtbot.waitSignal(worker.signals.finished, timeout=5000):
-            pool.start(worker, track=False)
+    with (
+        qtbot.assertNotEmitted(pool.busy_changed),
+        qtbot.waitSignal(worker.signals.finished, timeout=5000),
+    ):
+        pool.start(worker, track=False)
 
 
 def test_operation_cancelled_raised_by_the_core_is_an_abort(qtbot, pool):

@@ -29,7 +29,9 @@ def set_temple_parameters(win) -> None:
 
 def segment(qtbot, win) -> None:
     with qtbot.waitSignal(win.controller.segmentation_finished, timeout=60_000):
-        win.findChild(type(win.ransac_panel.button_run_segmentation), "button_run_segmentation").click()
+        win.findChild(
+            type(win.ransac_panel.button_run_segmentation), "button_run_segmentation"
+        ).click()
     wait_idle(qtbot, win)
 
 
@@ -54,7 +56,9 @@ def test_opening_a_file_shows_its_layer(qtbot, window, temple_file, temple_cloud
 def test_moving_the_distance_slider_re_segments_the_preview(qtbot, window, temple_file):
     open_temple(qtbot, window, temple_file)
     window.state.set_parameters("ransac", height_thresholds=TEMPLE_THRESHOLDS, live_preview=True)
-    slider = window.findChild(type(window.ransac_panel.distance.slider), "slider_distance_threshold")
+    slider = window.findChild(
+        type(window.ransac_panel.distance.slider), "slider_distance_threshold"
+    )
     spin = window.ransac_panel.distance.spin
     with qtbot.waitSignal(window.preview_drawn, timeout=30_000):
         slider.setValue(slider.maximum())  # 1 m: the whole temple is a handful of planes
@@ -65,10 +69,18 @@ def test_moving_the_distance_slider_re_segments_the_preview(qtbot, window, templ
     with qtbot.waitSignal(window.preview_drawn, timeout=30_000):
         slider.setValue(int(slider.maximum() * 0.45))  # ~2 cm: walls, columns and roof separate
     fine = window.controller.preview.labels
-    assert spin.value() == pytest.approx(window.state.parameters("ransac")["distance_threshold"], abs=1e-3)
+    assert spin.value() == pytest.approx(
+        window.state.parameters("ransac")["distance_threshold"], abs=1e-3
+    )
     assert len(fine) == len(coarse)
     assert (fine != coarse).mean() > 0.05
     assert "Preview of" in window.ransac_panel.label_preview.text()
+    assert "Live preview" in window.legend_panel.label_legend_title.text()
+    assert sum(row["count"] for row in window.legend_panel.rows()) == len(fine)
+    window.ransac_panel.check_live_preview.setChecked(False)  # back to the full layer
+    assert not window.viewport.has_cloud("preview")
+    assert window.viewport.is_visible(window.state.current_id)
+    assert "Live preview" not in window.legend_panel.label_legend_title.text()
 
 
 def test_stale_previews_are_dropped(qtbot, window, temple_file):
@@ -148,7 +160,11 @@ def test_cancelling_a_long_run_adds_nothing_and_returns_to_idle(qtbot, window):
     window.controller.add_cloud(generate_building(400_000, kind="temple", rng=3))
     # Tiny planes and a near-certain confidence make this run take many seconds.
     window.state.set_parameters(
-        "ransac", distance_threshold=0.002, min_inliers=3, max_planes=500, confidence=0.9999,
+        "ransac",
+        distance_threshold=0.002,
+        min_inliers=3,
+        max_planes=500,
+        confidence=0.9999,
         live_preview=False,
     )
     progressed = []
@@ -167,7 +183,9 @@ def test_cancelling_a_long_run_adds_nothing_and_returns_to_idle(qtbot, window):
     assert window.last_error is None
 
 
-def test_a_corrupt_file_reports_the_problem_and_keeps_the_layers(qtbot, window, temple_file, tmp_path):
+def test_a_corrupt_file_reports_the_problem_and_keeps_the_layers(
+    qtbot, window, temple_file, tmp_path
+):
     open_temple(qtbot, window, temple_file)
     bad = tmp_path / "broken.laz"
     bad.write_bytes(b"LASF" + b"\x00\x17garbage" * 20)
@@ -211,7 +229,10 @@ def test_undo_and_redo_of_a_segmentation_keep_the_data(qtbot, window, temple_fil
     window.action_redo.trigger()
     assert [layer.id for layer in window.state.layers] == [source.id, result.id]
     assert window.state.current_layer is result
-    assert window.state.current_layer.cloud.fields[BUILDING_CLASS_FIELD] is result.cloud.fields[BUILDING_CLASS_FIELD]
+    assert (
+        window.state.current_layer.cloud.fields[BUILDING_CLASS_FIELD]
+        is result.cloud.fields[BUILDING_CLASS_FIELD]
+    )
     assert window.viewport.has_cloud(result.id)
     # Undo of the open, too: every operation is on the stack.
     window.controller.undo_stack.undo()
@@ -219,7 +240,9 @@ def test_undo_and_redo_of_a_segmentation_keep_the_data(qtbot, window, temple_fil
     assert window.state.layers == []
 
 
-def test_saving_and_reopening_a_project_restores_layers_and_colours(qtbot, window, temple_file, tmp_path, settings):
+def test_saving_and_reopening_a_project_restores_layers_and_colours(
+    qtbot, window, temple_file, tmp_path, settings
+):
     from app.main_window import MainWindow
 
     open_temple(qtbot, window, temple_file)
@@ -231,7 +254,10 @@ def test_saving_and_reopening_a_project_restores_layers_and_colours(qtbot, windo
     window.controller.save_project(folder)
     wait_idle(qtbot, window)
     assert window.last_error is None
-    saved = [(layer.name, layer.n_points, layer.visible, layer.colour_by) for layer in window.state.layers]
+    saved = [
+        (layer.name, layer.n_points, layer.visible, layer.colour_by)
+        for layer in window.state.layers
+    ]
 
     other = MainWindow(settings)
     qtbot.addWidget(other)
@@ -239,7 +265,9 @@ def test_saving_and_reopening_a_project_restores_layers_and_colours(qtbot, windo
     other.controller.open_project(folder)
     qtbot.waitUntil(lambda: len(other.state.layers) == 2, timeout=30_000)
     wait_idle(qtbot, other)
-    restored = [(layer.name, layer.n_points, layer.visible, layer.colour_by) for layer in other.state.layers]
+    restored = [
+        (layer.name, layer.n_points, layer.visible, layer.colour_by) for layer in other.state.layers
+    ]
     assert restored == saved
     assert other.state.class_colour(BUILDING_CLASS_FIELD, BuildingClass.WALL) == (10, 200, 30)
     assert int(BuildingClass.NOISE) in other.state.hidden_classes(BUILDING_CLASS_FIELD)
@@ -265,7 +293,11 @@ def test_exporting_the_segmented_layer_writes_its_classes(qtbot, window, temple_
     back = read_scan(target)
     labels = window.state.current_layer.cloud.fields[BUILDING_CLASS_FIELD]
     np.testing.assert_array_equal(np.sort(back.fields["classification"]), np.sort(labels))
-    np.testing.assert_allclose(back.global_points.min(axis=0), window.state.current_layer.cloud.global_points.min(axis=0), atol=1e-3)
+    np.testing.assert_allclose(
+        back.global_points.min(axis=0),
+        window.state.current_layer.cloud.global_points.min(axis=0),
+        atol=1e-3,
+    )
 
 
 def test_preprocessing_adds_a_result_layer(qtbot, window, temple_file):
@@ -307,26 +339,48 @@ def test_hiding_a_layer_hides_it_in_the_view(qtbot, window, temple_file):
 def test_dropping_files_opens_them(qtbot, window, temple_file):
     mime = QMimeData()
     mime.setUrls([QUrl.fromLocalFile(str(temple_file))])
-    event = QDropEvent(QPointF(50, 50), Qt.DropAction.CopyAction, mime, Qt.MouseButton.NoButton,
-                       Qt.KeyboardModifier.NoModifier)
+    event = QDropEvent(
+        QPointF(50, 50),
+        Qt.DropAction.CopyAction,
+        mime,
+        Qt.MouseButton.NoButton,
+        Qt.KeyboardModifier.NoModifier,
+    )
     window.dropEvent(event)
     qtbot.waitUntil(lambda: len(window.state.layers) == 1, timeout=30_000)
 
 
 def test_shortcuts_and_object_names(window):
     shortcuts = {
-        "action_open": "Ctrl+O", "action_save_project": "Ctrl+S", "action_save_project_as": "Ctrl+Shift+S",
-        "action_export_layer": "Ctrl+E", "action_undo": "Ctrl+Z", "action_run_segmentation": "F5",
-        "action_cancel": "Esc", "action_reset_view": "R",
+        "action_open": "Ctrl+O",
+        "action_save_project": "Ctrl+S",
+        "action_save_project_as": "Ctrl+Shift+S",
+        "action_export_layer": "Ctrl+E",
+        "action_undo": "Ctrl+Z",
+        "action_run_segmentation": "F5",
+        "action_cancel": "Esc",
+        "action_reset_view": "R",
     }
     for name, keys in shortcuts.items():
         action = getattr(window, name)
         assert keys in [s.toString() for s in action.shortcuts()], name
     assert {"Ctrl+Shift+Z", "Ctrl+Y"} <= {s.toString() for s in window.action_redo.shortcuts()}
-    for name in ("spin_distance_threshold", "slider_distance_threshold", "slider_height_1", "spin_height_1",
-                 "button_run_segmentation", "button_cancel", "list_layers", "combo_colour_by",
-                 "button_suggest", "spin_min_inliers", "spin_max_planes", "spin_confidence",
-                 "table_legend", "spin_voxel_size"):
+    for name in (
+        "spin_distance_threshold",
+        "slider_distance_threshold",
+        "slider_height_1",
+        "spin_height_1",
+        "button_run_segmentation",
+        "button_cancel",
+        "list_layers",
+        "combo_colour_by",
+        "button_suggest",
+        "spin_min_inliers",
+        "spin_max_planes",
+        "spin_confidence",
+        "table_legend",
+        "spin_voxel_size",
+    ):
         assert window.findChild(object, name) is not None, name
 
 

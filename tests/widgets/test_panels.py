@@ -121,7 +121,12 @@ def test_the_preprocess_panel_edits_parameters_and_requests_runs(qtbot):
     panel.spin_outlier_k.setValue(12)
     panel.spin_outlier_alpha.setValue(1.5)
     panel.spin_smoothing_sigma.setValue(0.2)
-    assert state.parameters("preprocess") | {} == {"voxel_size": 0.05, "k": 12, "alpha": 1.5, "sigma": 0.2}
+    assert state.parameters("preprocess") | {} == {
+        "voxel_size": 0.05,
+        "k": 12,
+        "alpha": 1.5,
+        "sigma": 0.2,
+    }
     requested = []
     panel.run_requested.connect(requested.append)
     for button in panel.run_buttons():
