@@ -32,7 +32,7 @@ from typing import Any, NoReturn
 import numpy as np
 
 PROG = "buildscan"
-COMMANDS = ("info", "preprocess", "planes", "compare")
+COMMANDS = ("info", "preprocess", "planes", "compare", "generate")
 
 EXIT_OK = 0
 EXIT_UNEXPECTED = 1
@@ -538,6 +538,63 @@ def _summarise_compare(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _run_generate(args: argparse.Namespace) -> dict[str, Any]:
+    start = time.perf_counter()
+    _check_output(args.out)
+    from processing.cloud import PointCloud
+    from processing.io import write_scan
+    from processing.synthetic import TRUTH, generate_building
+
+    cloud = generate_building(
+        args.points,
+        kind=args.kind,
+        noise=args.noise,
+        outlier_fraction=args.outliers,
+        rng=args.seed,
+    )
+    if args.origin is not None:
+        # Survey-style coordinates: the shift is then chosen as on load.
+        moved = cloud.points + np.asarray(args.origin, dtype=np.float64)
+        cloud = PointCloud.from_global(moved, cloud.fields, class_names=cloud.class_names)
+    cloud = cloud.replace(name=Path(args.out).stem)
+    out = write_scan(cloud, Path(args.out))
+    truth = cloud.fields[TRUTH]
+    names = cloud.class_names.get(TRUTH, {})
+    return {
+        "kind": args.kind,
+        "points": len(cloud),
+        "seed": args.seed,
+        "noise": args.noise,
+        "outliers": args.outliers,
+        "shift": cloud.shift,
+        "classes": {
+            names.get(int(c), str(int(c))): int(n)
+            for c, n in zip(*np.unique(truth, return_counts=True), strict=True)
+        },
+        "seconds": time.perf_counter() - start,
+        "out": out,
+    }
+
+
+def _summarise_generate(result: dict[str, Any]) -> str:
+    return (
+        f"{result['out']}: synthetic {result['kind']}, {result['points']:,} points "
+        f"(seed {result['seed']}), ground truth in field 'truth'"
+    )
+
+
+def _origin(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected X,Y,Z such as 500000,4100000,0, got {text!r}"
+        ) from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z such as 500000,4100000,0, got {text!r}")
+    return values
+
+
 # --- parser ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the subcommands (the GUI form is handled before it)."""
@@ -655,6 +712,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="codes to leave out, e.g. 0,7",
     )
     compare.set_defaults(run=_run_compare, summary=_summarise_compare)
+
+    generate = commands.add_parser(
+        "generate",
+        parents=[common],
+        help="write a synthetic building scan with ground-truth classes",
+        description="Samples a heritage temple or a hall like a terrestrial scan (noise, "
+        "outliers, colours) and writes it with the true class of every point in field 'truth'.",
+    )
+    generate.add_argument("--kind", choices=("temple", "hall"), default="temple")
+    generate.add_argument("--points", type=_positive_int, default=200_000, metavar="N")
+    generate.add_argument(
+        "--noise", type=_non_negative_float, default=0.005, metavar="SIGMA", help="metres"
+    )
+    generate.add_argument(
+        "--outliers", type=_probability, default=0.01, metavar="F", help="share of outliers"
+    )
+    generate.add_argument(
+        "--origin", type=_origin, metavar="X,Y,Z", help="place it at survey coordinates"
+    )
+    generate.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="random seed (default 0)"
+    )
+    generate.add_argument("--out", required=True, metavar="OUT", help="output scan file")
+    generate.set_defaults(run=_run_generate, summary=_summarise_generate)
     return parser
 
 

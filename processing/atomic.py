@@ -23,6 +23,14 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _default_mode(target: Path) -> int:
+    if target.exists():
+        return target.stat().st_mode & 0o7777
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | Path, protect: tuple[Path | str | None, ...] = ()) -> Iterator[Path]:
     """Yield a temporary path to write; on success it replaces ``path``.
@@ -45,6 +53,8 @@ def atomic_output(path: str | Path, protect: tuple[Path | str | None, ...] = ())
     tmp = Path(tmp_name)
     try:
         yield tmp
+        # mkstemp creates 0600 files; give the result the permissions a plain open() would.
+        os.chmod(tmp, _default_mode(target))
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -348,3 +348,25 @@ def test_without_command_the_files_go_to_the_gui(monkeypatch):
     assert cli.main([]) == 0
     assert cli.main(["a.las", "b.ply", "--debug"]) == 0
     assert received == [[], ["a.las", "b.ply"]]
+
+
+# --- generate --------------------------------------------------------------------------------
+def test_generate_writes_a_reproducible_scan_in_survey_coordinates_that_planes_segments(tmp_path):
+    out = tmp_path / "temple.laz"
+    made = run_json(
+        "generate", "--kind", "temple", "--points", "40000", "--seed", "3",
+        "--origin", "505230.5,4475310.25,14.8", "--out", out,
+    )  # fmt: skip
+    assert made["points"] == 40000 and made["shift"][:2] == [505200.0, 4475300.0]
+    first = read_scan(out)
+    again = tmp_path / "again.laz"
+    run_json("generate", "--kind", "temple", "--points", "40000", "--seed", "3",
+             "--origin", "505230.5,4475310.25,14.8", "--out", again)  # fmt: skip
+    np.testing.assert_array_equal(read_scan(again).global_points, first.global_points)
+    assert first.global_points[:, 0].min() > 505_000  # the origin is really applied
+    assert sum(made["classes"].values()) == 40000
+
+    labelled = tmp_path / "labelled.laz"
+    run_json("planes", out, "--seed", "1", "--out", labelled)
+    scores = run_json("compare", labelled, "--pred", "classification", "--truth", "truth")
+    assert scores["oa"] > 0.97
