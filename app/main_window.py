@@ -515,9 +515,7 @@ class MainWindow(QMainWindow):
             f"Preview of {len(preview.points):,} points: {preview.n_planes} planes — {shares}. "
             f"({preview.compute_ms:.0f} ms)"
         )
-        self.legend_panel.show_preview(
-            {c: n for c, n in codes.items() if n}, len(preview.points)
-        )
+        self.legend_panel.show_preview({c: n for c, n in codes.items() if n}, len(preview.points))
         if emit:
             self.preview_drawn.emit(latency)
 

@@ -310,11 +310,12 @@ class Viewport(QWidget):
         if title is not None:
             entry["title"] = title
         self.plotter.add_scalar_bar(
-            title=entry["title"] or " ",
+            # The trailing newline keeps VTK's title clear of the top label.
+            title=(entry["title"] or " ") + "\n",
             mapper=entry["actor"].mapper,
             vertical=True,
             position_x=0.88,
-            position_y=0.2,
+            position_y=0.15,
             width=0.06,
             height=0.6,
             title_font_size=16,
