@@ -242,7 +242,10 @@ class Controller(QObject):
             cloud = cloud.with_shift(self.state.shift)
         layer = self._push_layer(cloud, f"Open {path.name}", operation="open")
         self.recent_files_changed.emit(self.settings.add_recent_file(path))
-        self.status_message.emit(f"Opened {path.name}: {len(cloud):,} points.", 5000)
+        notes = " ".join(cloud.notes)
+        self.status_message.emit(
+            f"Opened {path.name}: {len(cloud):,} points. {notes}".strip(), 10000 if notes else 5000
+        )
         self.file_opened.emit(layer.id)
 
     def add_cloud(

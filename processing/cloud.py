@@ -97,6 +97,9 @@ class PointCloud:
         Layer name shown to the user.
     source
         File the cloud was read from, if any.
+    notes
+        Plain sentences about how the cloud was read that the user should see
+        (for example points skipped for NaN coordinates).
     """
 
     points: np.ndarray
@@ -105,6 +108,7 @@ class PointCloud:
     class_names: Mapping[str, Mapping[int, str]] = field(default_factory=dict)
     name: str = ""
     source: Path | None = None
+    notes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         points = np.asarray(self.points, dtype=np.float64)
@@ -126,6 +130,7 @@ class PointCloud:
         object.__setattr__(self, "class_names", names)
         if self.source is not None:
             object.__setattr__(self, "source", Path(self.source))
+        object.__setattr__(self, "notes", tuple(str(note) for note in self.notes))
 
     # construction -----------------------------------------------------------------
     @classmethod
@@ -210,6 +215,7 @@ class PointCloud:
             "class_names": self.class_names,
             "name": self.name,
             "source": self.source,
+            "notes": self.notes,
         }
         values.update(changes)
         return PointCloud(**values)

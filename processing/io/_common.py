@@ -107,9 +107,16 @@ def finalize(
         raise ScanReadError(path, "the file contains no points.")
     finite = np.isfinite(points).all(axis=1)
     fields = raw.fields
+    notes: list[str] = []
     if not finite.all():
         if not finite.any():
             raise ScanReadError(path, "no point has finite coordinates (all are NaN or infinite).")
+        skipped = int(len(points) - finite.sum())
+        # Organised scans (PCD, E57 grids) mark missing returns this way; the rest is usable.
+        notes.append(
+            f"{skipped:,} of {len(points):,} points in {path.name} had NaN or infinite "
+            "coordinates and were skipped."
+        )
         points = points[finite]
         fields = {k: v[finite] for k, v in fields.items()}
     for key, values in fields.items():
@@ -125,7 +132,7 @@ def finalize(
             class_names=raw.class_names,
             name=raw.name or name,
             source=path,
-        )
+        ).replace(notes=tuple(notes))
     return PointCloud(
         points=points,
         shift=shift,
@@ -133,6 +140,7 @@ def finalize(
         class_names=raw.class_names,
         name=raw.name or name,
         source=path,
+        notes=tuple(notes),
     )
 
 

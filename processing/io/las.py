@@ -26,7 +26,9 @@ DEFAULT_SCALE = 0.001
 
 _SKIP = {"X", "Y", "Z", "red", "green", "blue"}
 #: Standard dimensions kept even when they are all zero.
-_ALWAYS = {INTENSITY, CLASSIFICATION}
+# Intensity is kept even when zero (a real, if dark, return); an all-zero
+# classification means "never classified" and says nothing, so it is dropped.
+_ALWAYS = {INTENSITY}
 
 
 def _laz_backend():

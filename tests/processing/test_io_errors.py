@@ -79,6 +79,13 @@ def test_nan_points_are_dropped_and_all_nan_is_an_error(tmp_path):
     cloud = read_scan(some)
     assert cloud.global_points.tolist() == [[1, 2, 3], [7, 8, 9]]
     assert cloud.fields["intensity"].tolist() == [5, 8]
+    # The user is told what was skipped, naming the file.
+    assert cloud.notes == (
+        "2 of 4 points in some_nan.xyz had NaN or infinite coordinates and were skipped.",
+    )
+    clean = tmp_path / "clean.xyz"
+    clean.write_text("1 2 3\n4 5 6\n")
+    assert read_scan(clean).notes == ()
     every = tmp_path / "all_nan.ply"
     every.write_text(PLY_HEADER.format(n=2) + "nan nan nan\ninf 1 2\n")
     with pytest.raises(ScanReadError, match=r"all_nan\.ply.*no point has finite"):
