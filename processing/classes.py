@@ -56,16 +56,17 @@ BUILDING_CLASS_NAMES: dict[int, str] = {
     BuildingClass.ROOF: "Roof",
 }
 
-#: Default RGB colours (0-255), distinguishable for the common colour-vision deficiencies
-#: (Okabe-Ito palette where possible).
+#: Default RGB colours (0-255): the Okabe-Ito palette, distinguishable with the common
+#: colour-vision deficiencies; neighbours in a building (floor/wall, wall/roof) differ in hue
+#: and lightness.
 BUILDING_CLASS_COLOURS: dict[int, tuple[int, int, int]] = {
     BuildingClass.UNASSIGNED: (160, 160, 160),
-    BuildingClass.FLOOR: (230, 159, 0),
-    BuildingClass.NOISE: (255, 0, 255),
-    BuildingClass.BASE: (240, 228, 66),
-    BuildingClass.WALL: (0, 114, 178),
-    BuildingClass.COLUMN: (0, 158, 115),
-    BuildingClass.ROOF: (213, 94, 0),
+    BuildingClass.FLOOR: (86, 180, 233),  # sky blue
+    BuildingClass.NOISE: (255, 255, 255),  # white specks read as "dust" on the dark background
+    BuildingClass.BASE: (240, 228, 66),  # yellow
+    BuildingClass.WALL: (204, 121, 167),  # reddish purple
+    BuildingClass.COLUMN: (0, 158, 115),  # bluish green
+    BuildingClass.ROOF: (213, 94, 0),  # vermillion, like terracotta
 }
 
 #: Colours for ASPRS codes (LAS classification display), loosely after common viewers.
