@@ -313,10 +313,15 @@ def _run_preprocess(args: argparse.Namespace) -> dict[str, Any]:
             lambda c: remove_statistical_outliers(c, sor).cloud,
         )
     if smooth is not None:
+        # A segmented cloud is smoothed class by class (PAPERS.md §1 smooths the
+        # segmented cloud), so a wall is never blurred into the floor.
+        label_field = "building_class" if cloud.has("building_class") else None
         run_step(
             "smooth",
-            {"sigma": smooth.sigma, "radius": smooth.radius},
-            lambda c: smooth_gaussian(c, smooth),
+            {"sigma": smooth.sigma, "radius": smooth.radius, "labels": label_field},
+            lambda c: smooth_gaussian(
+                c, smooth, labels=c.fields[label_field] if label_field else None
+            ),
         )
     start = time.perf_counter()
     out = write_scan(cloud, Path(args.out))

@@ -370,3 +370,24 @@ def test_generate_writes_a_reproducible_scan_in_survey_coordinates_that_planes_s
     run_json("planes", out, "--seed", "1", "--out", labelled)
     scores = run_json("compare", labelled, "--pred", "classification", "--truth", "truth")
     assert scores["oa"] > 0.97
+
+
+def test_preprocess_smooths_a_segmented_cloud_class_by_class(tmp_path):
+    # Floor and wall meet at a corner: smoothing across classes would pull the wall's
+    # bottom points towards the floor; smoothing by building_class keeps them vertical.
+    rng = np.random.default_rng(5)
+    n = 4000
+    floor = np.c_[rng.random((n, 2)) * 2, np.zeros(n)]
+    wall = np.c_[np.zeros(n), rng.random(n) * 2, rng.random(n) * 2]
+    points = np.vstack([floor, wall]) + rng.normal(0, 0.003, (2 * n, 3))
+    labels = np.r_[np.full(n, 2), np.full(n, 65)].astype(np.int32)
+    cloud = PointCloud.from_global(points, {"building_class": labels})
+    src = write_scan(cloud, tmp_path / "segmented.npz")
+    out = tmp_path / "smoothed.npz"
+    result = run_json("preprocess", src, "--smooth", "0.05", "--out", out)
+    assert result["steps"][0]["parameters"]["labels"] == "building_class"
+    smoothed = read_scan(out)
+    wall_points = smoothed.points[smoothed.fields["building_class"] == 65]
+    low = wall_points[wall_points[:, 2] < 0.1]
+    # Each wall point stays on the wall plane x = 0 (noise 3 mm, smoothing only shrinks it).
+    assert np.abs(low[:, 0]).max() < 0.012
