@@ -203,7 +203,9 @@ class PointCloud:
         return [
             k
             for k, v in self.fields.items()
-            if v.ndim == 1 and v.dtype.kind in "iu" and (k in self.class_names or k == CLASSIFICATION)
+            if v.ndim == 1
+            and v.dtype.kind in "iu"
+            and (k in self.class_names or k == CLASSIFICATION)
         ]
 
     # derivation (always a new cloud) -------------------------------------------------

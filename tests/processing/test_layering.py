@@ -33,7 +33,9 @@ def test_no_processing_module_imports_gui_code() -> None:
 
 def test_importing_every_processing_module_loads_no_qt() -> None:
     modules = sorted(
-        ".".join(path.relative_to(PROCESSING.parent).with_suffix("").parts).removesuffix(".__init__")
+        ".".join(path.relative_to(PROCESSING.parent).with_suffix("").parts).removesuffix(
+            ".__init__"
+        )
         for path in PROCESSING.rglob("*.py")
     )
     script = (
