@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: Colouring modes that are not field names.
 HEIGHT_MODE = "@height"
 
 _LUT_LIMIT = 1 << 16
+
+#: Largest preview point size (pixels): bigger squares read as blobs, not points.
+MAX_PREVIEW_POINT_SIZE = 10.0
 
 
 def class_counts(labels: np.ndarray) -> dict[int, int]:
@@ -60,6 +65,21 @@ def rgb_to_uint8(rgb: np.ndarray) -> np.ndarray:
     if top > 255:
         return (rgb.astype(np.uint32) >> 8).astype(np.uint8)
     return rgb.astype(np.uint8)
+
+
+def preview_point_size(point_size: float, n_shown: int, n_preview: int) -> float:
+    """Screen size of the live preview's points so its sample covers the view like the layer.
+
+    A sample of ``n_preview`` of the layer's ``n_shown`` drawn points is that many
+    times sparser; points ``sqrt(n_shown / n_preview)`` times wider cover the same
+    area, so a roof hides the walls behind it as in the full result. The growth is
+    capped at three times the layer's size (a 1M-point layer previewed with 50k
+    points would otherwise draw blobs) and is never below one pixel more.
+    """
+    point_size = float(point_size)
+    ratio = max(float(n_shown), 1.0) / max(float(n_preview), 1.0)
+    grown = point_size * math.sqrt(ratio)
+    return float(min(max(grown, point_size + 1.0), 3.0 * point_size, MAX_PREVIEW_POINT_SIZE))
 
 
 def robust_range(values: np.ndarray) -> tuple[float, float]:

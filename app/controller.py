@@ -46,6 +46,42 @@ class PreviewResult:
     requested_at: float
 
 
+def format_mismatch(path: Path) -> str | None:
+    """A note when a file's content is another format than its extension claims.
+
+    The reader goes by the content (a PLY named ``.las`` is read as PLY); the
+    user should still learn that the name is wrong before sharing the file.
+    """
+    # Private helpers of processing.io: the reader's own format sniffing, so the
+    # note always agrees with how the file was actually read.
+    from processing.io import _FORMAT_NAMES, _READ_FORMATS, _sniff
+    from processing.io._common import read_head
+
+    try:
+        sniffed = _sniff(read_head(path, 1024))
+    except OSError:
+        return None
+    claimed = _READ_FORMATS.get(path.suffix.lower())
+    if sniffed is None or sniffed == claimed:
+        return None
+    name = _FORMAT_NAMES.get(sniffed, sniffed)
+    return (
+        f"Note: {path.name} is a {name} file despite its '{path.suffix or 'missing'}' "
+        f"extension; it was read as {name}."
+    )
+
+
+def _write_layer(cloud: PointCloud, path: Path, **kwargs):
+    """``write_scan``, with OS errors (read-only folder, full disk) as our ScanWriteError."""
+    from processing.errors import ScanWriteError
+    from processing.io import write_scan
+
+    try:
+        return write_scan(cloud, path, **kwargs)
+    except OSError as error:
+        raise ScanWriteError(path, error.strerror or str(error)) from error
+
+
 def _sample_index(n_points: int, size: int, seed: int) -> np.ndarray | None:
     if n_points <= size:
         return None
@@ -154,7 +190,10 @@ class Controller(QObject):
         details = getattr(error, "__buildscan_details__", "")
         if isinstance(error, BuildScanError):
             message = str(error)
-            if context and context not in message:
+            path = getattr(error, "path", None)
+            # "Cannot read /a/b.laz: ..." already says what was being done to which file.
+            names_its_file = path is not None and str(path) in message
+            if context and context not in message and not names_its_file:
                 message = f"{context}: {message}"
             self.error_raised.emit("BuildScan", message, details)
         else:
@@ -223,6 +262,16 @@ class Controller(QObject):
         workers = []
         for path in paths:
             path = Path(path)
+            if not path.exists() and str(path.resolve()) in self.settings.recent_files():
+                # A recent file that was moved or deleted: say so, and drop it from the menu.
+                self.recent_files_changed.emit(self.settings.remove_recent_file(path))
+                self.error_raised.emit(
+                    "BuildScan",
+                    f"Cannot open {path}: the file no longer exists (moved or deleted?). "
+                    "It has been removed from File ▸ Open recent.",
+                    "",
+                )
+                continue
             self.settings.set_last_folder(path.parent)
             workers.append(
                 self._run(
@@ -242,7 +291,7 @@ class Controller(QObject):
             cloud = cloud.with_shift(self.state.shift)
         layer = self._push_layer(cloud, f"Open {path.name}", operation="open")
         self.recent_files_changed.emit(self.settings.add_recent_file(path))
-        notes = " ".join(cloud.notes)
+        notes = " ".join((*cloud.notes, *filter(None, [format_mismatch(path)])))
         self.status_message.emit(
             f"Opened {path.name}: {len(cloud):,} points. {notes}".strip(), 10000 if notes else 5000
         )
@@ -255,15 +304,13 @@ class Controller(QObject):
         return self._push_layer(cloud, text, operation=operation)
 
     def export_layer(self, layer_id: int, path) -> Worker:
-        from processing.io import write_scan
-
         layer = self.state.layer(layer_id)
         path = Path(path)
         label = BUILDING_CLASS_FIELD if BUILDING_CLASS_FIELD in layer.cloud.fields else None
         self.settings.set_last_folder(path.parent)
         return self._run(
             f"Exporting {layer.name}",
-            write_scan,
+            _write_layer,
             layer.cloud,
             path,
             label_field=label,

@@ -25,7 +25,13 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-from app.colouring import HEIGHT_MODE, class_counts, rgb_to_uint8, robust_range
+from app.colouring import (
+    HEIGHT_MODE,
+    class_counts,
+    preview_point_size,
+    rgb_to_uint8,
+    robust_range,
+)
 from app.controller import Controller, PreviewResult
 from app.settings import AppSettings
 from app.state import BUILDING_CLASS_FIELD, SessionState
@@ -39,6 +45,7 @@ from widgets.viewport import PREVIEW_KEY, Viewport
 REPO = Path(__file__).resolve().parents[1]
 ICON_PATH = REPO / "resources" / "icons" / "buildscan.svg"
 PROJECT_FILTER = "BuildScan project folder"
+DOCK_MIN_WIDTH = 280
 
 
 class MainWindow(QMainWindow):
@@ -126,7 +133,10 @@ class MainWindow(QMainWindow):
         scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarPolicy.ScrollBarAlwaysOff)
         scroll.setWidget(widget)
         dock.setWidget(scroll)
-        dock.setMinimumWidth(280)
+        # Never narrower than the panel's own minimum (plus a vertical scroll bar):
+        # the horizontal bar is off, so a narrower dock would clip the panel's right edge.
+        needed = widget.minimumSizeHint().width() + scroll.verticalScrollBar().sizeHint().width()
+        dock.setMinimumWidth(max(DOCK_MIN_WIDTH, needed + 4))
         self.addDockWidget(area, dock)
         return dock
 
@@ -373,8 +383,37 @@ class MainWindow(QMainWindow):
         else:
             self.resize(1500, 920)
         window_state = self.settings.window_state()
-        if window_state is not None:
-            self.restoreState(window_state)
+        self._docks_fitted = window_state is not None and self.restoreState(window_state)
+
+    def _fit_docks(self) -> None:
+        """Split each dock column so its fixed-size panel shows whole (first show only).
+
+        The Preprocess and RANSAC panels have a natural height; the Layers list and
+        the legend table take what is left, so at 1280x800 nothing needs scrolling.
+        """
+        for top, fixed, fixed_first in (
+            (self.dock_layers, self.dock_preprocess, False),
+            (self.dock_ransac, self.dock_legend, True),
+        ):
+            if not (top.isVisible() and fixed.isVisible()):
+                continue
+            total = top.height() + fixed.height()
+            dock = top if fixed_first else fixed
+            other = fixed if fixed_first else top
+            panel = dock.widget().widget()
+            title = dock.height() - dock.widget().height()
+            # Two lines of slack: the RANSAC panel's preview summary wraps onto two lines.
+            need = panel.minimumSizeHint().height() + title + 2 * self.fontMetrics().lineSpacing()
+            other_need = other.widget().widget().minimumSizeHint().height() + title
+            if need + other_need > total:
+                need = max(total * need // (need + other_need), title)
+            self.resizeDocks([dock, other], [need, total - need], Qt.Orientation.Vertical)
+
+    def showEvent(self, event) -> None:  # noqa: N802
+        super().showEvent(event)
+        if not self._docks_fitted:
+            self._docks_fitted = True
+            self._fit_docks()
 
     # drawing ----------------------------------------------------------------------
     def display_points(self, layer_id: int) -> np.ndarray:
@@ -501,7 +540,7 @@ class MainWindow(QMainWindow):
             preview.labels,
             colours,
             hidden=self.state.hidden_classes(BUILDING_CLASS_FIELD),
-            point_size=max(self.state.point_size + 1.0, 3.0),
+            point_size=self._preview_point_size(preview),
         )
         self.viewport.set_visible(preview.layer_id, False)
         self.viewport.set_scalar_bar(None)
@@ -518,6 +557,14 @@ class MainWindow(QMainWindow):
         self.legend_panel.show_preview({c: n for c, n in codes.items() if n}, len(preview.points))
         if emit:
             self.preview_drawn.emit(latency)
+
+    def _preview_point_size(self, preview: PreviewResult) -> float:
+        shown = (
+            self.state.layer(preview.layer_id).n_displayed
+            if self.state.has_layer(preview.layer_id)
+            else len(preview.points)
+        )
+        return preview_point_size(self.state.point_size, shown, len(preview.points))
 
     def _on_preview_ready(self, preview: PreviewResult) -> None:
         if not self._closed:
@@ -559,12 +606,18 @@ class MainWindow(QMainWindow):
         self._update_title()
 
     def _on_job_started(self, name: str) -> None:
+        # Busy (animated) until the job reports a real fraction: a reader that
+        # reports only its start and end must not look frozen at 0%.
+        self.progress_job.setRange(0, 0)
         self.progress_job.setValue(0)
         self.progress_job.setFormat(f"{name} %p%")
         self.statusBar().showMessage(f"{name}…")
 
     def _on_job_progress(self, fraction: float, message: str) -> None:
-        self.progress_job.setValue(int(round(fraction * 1000)))
+        if 0.0 < fraction < 1.0 and self.progress_job.maximum() == 0:
+            self.progress_job.setRange(0, 1000)
+        if self.progress_job.maximum() > 0:
+            self.progress_job.setValue(int(round(fraction * 1000)))
         if message:
             self.statusBar().showMessage(message)
 
@@ -577,6 +630,7 @@ class MainWindow(QMainWindow):
         self.ransac_panel.set_busy(busy)
         self.preprocess_panel.set_busy(busy)
         if not busy:
+            self.progress_job.setRange(0, 1000)
             self.progress_job.setValue(0)
             self._update_status()
 
@@ -676,8 +730,11 @@ class MainWindow(QMainWindow):
             path = path.with_suffix(".png")
         try:
             self.viewport.screenshot(path)
-        except OSError as error:
-            self.show_error("BuildScan", f"Cannot write the screenshot {path}: {error}")
+        except OSError:
+            self.show_error(
+                "BuildScan",
+                f"Cannot write the screenshot {path}: the folder is missing or not writable.",
+            )
         else:
             self.statusBar().showMessage(f"Saved screenshot {path.name}.", 5000)
         return path

@@ -90,6 +90,13 @@ class AppSettings:
         self._qsettings.setValue("files/recent", json.dumps(files))
         return files
 
+    def remove_recent_file(self, path: str | Path) -> list[str]:
+        """Drop ``path`` from the recent files (it was moved or deleted); returns the list."""
+        path = str(Path(path).resolve())
+        files = [f for f in self.recent_files() if f != path]
+        self._qsettings.setValue("files/recent", json.dumps(files))
+        return files
+
     def clear_recent_files(self) -> None:
         self._qsettings.setValue("files/recent", "[]")
 

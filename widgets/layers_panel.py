@@ -12,6 +12,7 @@ from PySide6.QtWidgets import (
     QListWidget,
     QListWidgetItem,
     QPushButton,
+    QSizePolicy,
     QVBoxLayout,
     QWidget,
 )
@@ -48,6 +49,9 @@ class LayersPanel(QWidget):
         self.list_layers = QListWidget(objectName="list_layers")
         self.list_layers.setAlternatingRowColors(True)
         self.list_layers.setMinimumHeight(90)
+        # The list takes the dock's spare height; its own (tall) size hint would
+        # otherwise make the dock scroll on a 1280x800 screen.
+        self.list_layers.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Ignored)
         self.list_layers.currentItemChanged.connect(self._on_item_selected)
         self.list_layers.itemChanged.connect(self._on_item_checked)
 
@@ -55,6 +59,11 @@ class LayersPanel(QWidget):
         self.combo_colour_by.setToolTip(
             "Colour the current layer by RGB, height, intensity, a class or any field."
         )
+        # Long field names must not widen the dock: the combo elides, its popup shows them in full.
+        self.combo_colour_by.setSizeAdjustPolicy(
+            QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon
+        )
+        self.combo_colour_by.setMinimumContentsLength(14)
         self.combo_colour_by.currentIndexChanged.connect(self._on_colour_by_edited)
         self.spin_point_size = QDoubleSpinBox(objectName="spin_point_size")
         self.spin_point_size.setRange(1.0, 20.0)
@@ -68,22 +77,26 @@ class LayersPanel(QWidget):
         self.label_points.setWordWrap(True)
         self.label_shift = QLabel(format_shift(None), objectName="label_shift")
         self.label_shift.setToolTip(SHIFT_TOOLTIP)
+        # Survey shifts are long ("+4475300.00"): the label wraps on its own line.
+        self.label_shift.setWordWrap(True)
         self.label_shift.setTextInteractionFlags(Qt.TextInteractionFlag.TextSelectableByMouse)
-        self.button_remove_layer = QPushButton("Remove", objectName="button_remove_layer")
+        self.button_remove_layer = QPushButton("Remove layer", objectName="button_remove_layer")
         self.button_remove_layer.setToolTip("Remove the current layer (undoable).")
         self.button_remove_layer.clicked.connect(self._on_remove_clicked)
 
         form = QFormLayout()
         form.addRow("Colour by", self.combo_colour_by)
         form.addRow("Point size", self.spin_point_size)
-        bottom = QHBoxLayout()
-        bottom.addWidget(self.label_shift, 1)
-        bottom.addWidget(self.button_remove_layer)
+        form.setFieldGrowthPolicy(QFormLayout.FieldGrowthPolicy.AllNonFixedFieldsGrow)
+        buttons = QHBoxLayout()
+        buttons.addStretch(1)
+        buttons.addWidget(self.button_remove_layer)
         layout = QVBoxLayout(self)
         layout.addWidget(self.list_layers, 1)
         layout.addLayout(form)
         layout.addWidget(self.label_points)
-        layout.addLayout(bottom)
+        layout.addWidget(self.label_shift)
+        layout.addLayout(buttons)
 
         state.layer_added.connect(self._on_layers_changed)
         state.layer_removed.connect(self._on_layers_changed)

@@ -401,13 +401,14 @@ def test_settings_survive_a_restart(qtbot, settings, temple_file):
     qtbot.addWidget(first)
     first.state.set_parameters("ransac", distance_threshold=0.042)
     first.show()
-    first.resize(711, 517)
-    qtbot.waitUntil(lambda: first.width() == 711)
+    # Small enough for the offscreen platform's 800x600 screen, wide enough for the docks.
+    first.resize(771, 577)
+    qtbot.waitUntil(lambda: first.width() == 771)
     first.close()
     second = MainWindow(settings)
     qtbot.addWidget(second)
     second.show()
     assert second.state.parameters("ransac")["distance_threshold"] == pytest.approx(0.042)
     assert second.ransac_panel.distance.value() == pytest.approx(0.042)
-    assert second.width() == 711
+    assert second.width() == 771
     second.close()
