@@ -46,70 +46,11 @@ class PreviewResult:
     requested_at: float
 
 
-def format_mismatch(path: Path) -> str | None:
-    """A note when a file's content is another format than its extension claims.
-
-    The reader goes by the content (a PLY named ``.las`` is read as PLY); the
-    user should still learn that the name is wrong before sharing the file.
-    """
-    # Private helpers of processing.io: the reader's own format sniffing, so the
-    # note always agrees with how the file was actually read.
-    from processing.io import _FORMAT_NAMES, _READ_FORMATS, _sniff
-    from processing.io._common import read_head
-
-    try:
-        sniffed = _sniff(read_head(path, 1024))
-    except OSError:
-        return None
-    claimed = _READ_FORMATS.get(path.suffix.lower())
-    if sniffed is None or sniffed == claimed:
-        return None
-    name = _FORMAT_NAMES.get(sniffed, sniffed)
-    return (
-        f"Note: {path.name} is a {name} file despite its '{path.suffix or 'missing'}' "
-        f"extension; it was read as {name}."
-    )
-
-
-def _write_layer(cloud: PointCloud, path: Path, **kwargs):
-    """``write_scan``, with OS errors (read-only folder, full disk) as our ScanWriteError."""
-    from processing.errors import ScanWriteError
-    from processing.io import write_scan
-
-    try:
-        return write_scan(cloud, path, **kwargs)
-    except OSError as error:
-        raise ScanWriteError(path, error.strerror or str(error)) from error
-
-
 def _sample_index(n_points: int, size: int, seed: int) -> np.ndarray | None:
+    """A fixed random subset (sorted) of ``size`` points, or None when all fit."""
     if n_points <= size:
         return None
     return np.sort(np.random.default_rng(seed).choice(n_points, size=size, replace=False))
-
-
-def _plane_ids(result, n_points: int) -> np.ndarray:
-    """Per-point plane index (-1: on no plane) from a building segmentation."""
-    for name in ("plane_id", "plane_ids"):
-        values = getattr(result, name, None)
-        if values is not None:
-            return np.asarray(values, dtype=np.int32)
-    planes = getattr(result, "planes", None)
-    values = getattr(planes, "plane_id", None)
-    if values is not None:
-        return np.asarray(values, dtype=np.int32)
-    return np.full(n_points, -1, dtype=np.int32)
-
-
-def _n_planes(result) -> int:
-    planes = getattr(result, "planes", None)
-    if planes is None:
-        return 0
-    inner = getattr(planes, "planes", planes)
-    try:
-        return len(inner)
-    except TypeError:
-        return 0
 
 
 class Controller(QObject):
@@ -291,7 +232,7 @@ class Controller(QObject):
             cloud = cloud.with_shift(self.state.shift)
         layer = self._push_layer(cloud, f"Open {path.name}", operation="open")
         self.recent_files_changed.emit(self.settings.add_recent_file(path))
-        notes = " ".join((*cloud.notes, *filter(None, [format_mismatch(path)])))
+        notes = " ".join(cloud.notes)
         self.status_message.emit(
             f"Opened {path.name}: {len(cloud):,} points. {notes}".strip(), 10000 if notes else 5000
         )
@@ -304,13 +245,15 @@ class Controller(QObject):
         return self._push_layer(cloud, text, operation=operation)
 
     def export_layer(self, layer_id: int, path) -> Worker:
+        from processing.io import write_scan
+
         layer = self.state.layer(layer_id)
         path = Path(path)
         label = BUILDING_CLASS_FIELD if BUILDING_CLASS_FIELD in layer.cloud.fields else None
         self.settings.set_last_folder(path.parent)
         return self._run(
             f"Exporting {layer.name}",
-            _write_layer,
+            write_scan,
             layer.cloud,
             path,
             label_field=label,
@@ -476,7 +419,7 @@ class Controller(QObject):
                 BUILDING_CLASS_FIELD,
                 np.asarray(result.labels, dtype=np.int32),
                 class_names=dict(result.class_names),
-            ).with_field(PLANE_ID_FIELD, _plane_ids(result, len(parent.cloud)))
+            ).with_field(PLANE_ID_FIELD, result.planes.plane_id)
             base = parent.name.split(" · segmented")[0]
             cloud = cloud.replace(name=f"{base} · segmented")
             new = self._push_layer(
@@ -488,7 +431,8 @@ class Controller(QObject):
                 extra={**used, "seed": SEGMENTATION_SEED},
             )
             self.status_message.emit(
-                f"Segmented {parent.name}: {_n_planes(result)} planes, {len(cloud):,} points.", 8000
+                f"Segmented {parent.name}: {result.planes.n_planes} planes, {len(cloud):,} points.",
+                8000,
             )
             self.segmentation_finished.emit(new.id)
 
@@ -609,7 +553,7 @@ class Controller(QObject):
                 generation=g,
                 points=pts,
                 labels=np.asarray(result.labels),
-                n_planes=_n_planes(result),
+                n_planes=result.planes.n_planes,
                 compute_ms=1000.0 * (time.perf_counter() - t0),
                 requested_at=tr,
             )

@@ -23,6 +23,12 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _os_problem(error: OSError, folder: Path) -> str:
+    """A user-facing sentence for a file-system refusal (read-only folder, full disk)."""
+    reason = error.strerror or str(error)
+    return f"the file system refused the write in {folder} ({reason})."
+
+
 def _default_mode(target: Path) -> int:
     if target.exists():
         return target.stat().st_mode & 0o7777
@@ -48,7 +54,10 @@ def atomic_output(path: str | Path, protect: tuple[Path | str | None, ...] = ())
     folder = target.parent if str(target.parent) else Path(".")
     if not folder.is_dir():
         raise ScanWriteError(target, f"the folder {folder} does not exist.")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=folder)
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=target.suffix, dir=folder)
+    except OSError as error:
+        raise ScanWriteError(target, _os_problem(error, folder)) from error
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -56,7 +65,9 @@ def atomic_output(path: str | Path, protect: tuple[Path | str | None, ...] = ())
         # mkstemp creates 0600 files; give the result the permissions a plain open() would.
         os.chmod(tmp, _default_mode(target))
         os.replace(tmp, target)
-    except BaseException:
+    except BaseException as error:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(error, OSError):
+            raise ScanWriteError(target, _os_problem(error, folder)) from error
         raise

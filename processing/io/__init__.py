@@ -222,6 +222,17 @@ def read_scan(
         fmt = _choose_format(path)
         raw = _read_raw(fmt, path, current_shift, progress, cancel)
         cloud = finalize(raw, path, current_shift, path.stem)
+        claimed = _READ_FORMATS.get(path.suffix.lower())
+        if claimed != fmt:
+            # Read by content; the user should still learn the name is wrong before sharing it.
+            name = _FORMAT_NAMES[fmt]
+            cloud = cloud.replace(
+                notes=(
+                    *cloud.notes,
+                    f"{path.name} is a {name} file despite its "
+                    f"'{path.suffix or '(no extension)'}' extension; it was read as {name}.",
+                )
+            )
     except (ScanReadError, OperationCancelled):
         raise
     except MemoryError:

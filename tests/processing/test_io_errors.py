@@ -8,7 +8,7 @@ import laspy
 import numpy as np
 import pytest
 
-from processing.errors import ScanReadError
+from processing.errors import ScanReadError, ScanWriteError
 from processing.io import read_scan, write_scan
 
 PLY_HEADER = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
@@ -57,6 +57,12 @@ def test_binary_extension_with_text_content(tmp_path):
         read_scan(path)
 
 
+def read_scan_text(folder):
+    path = folder / "small.xyz"
+    path.write_text("1 2 3\n4 5 6\n7 8 10\n")
+    return read_scan(path)
+
+
 def test_content_wins_when_the_extension_lies(tmp_path):
     path = tmp_path / "really_a_ply.txt"
     path.write_text(PLY_HEADER.format(n=2) + "1 2 3\n4 5 6\n")
@@ -65,6 +71,23 @@ def test_content_wins_when_the_extension_lies(tmp_path):
     las_named_npz = write_scan(cloud.replace(source=None), tmp_path / "x.npz")
     renamed = las_named_npz.rename(tmp_path / "x.pcd")
     assert len(read_scan(renamed)) == 2
+    # ...and the user is told the name is wrong.
+    assert read_scan(path).notes == (
+        "really_a_ply.txt is a PLY file despite its '.txt' extension; it was read as PLY.",
+    )
+    assert read_scan(renamed).notes[-1].startswith("x.pcd is a NPZ file")
+
+
+def test_write_refused_by_the_file_system_is_our_error(tmp_path, monkeypatch):
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    cloud = read_scan_text(tmp_path)
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(ScanWriteError, match=r"out\.ply.*refused the write.*Permission denied"):
+        write_scan(cloud, tmp_path / "out.ply")
 
 
 def test_las_sniffed_under_another_extension(tmp_path, shared_data):
