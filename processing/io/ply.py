@@ -124,6 +124,16 @@ def _ascii_vertices(path: Path, before: list[_Element], vertex: _Element, body: 
     last = skip + vertex.count - 1
     stop = int(newlines[last]) if len(newlines) > last else len(text)
     width = len(vertex.properties)
+    # Count the vertex lines first: a file cut mid-line would otherwise surface as
+    # numpy's "number of columns changed" message.
+    tail = text[int(newlines[-1]) + 1 :].strip() if len(newlines) else text.strip()
+    lines = len(newlines) - skip + (1 if tail else 0)
+    if lines < vertex.count:
+        raise ScanReadError(
+            path,
+            f"the file is truncated: {vertex.count:,} vertices declared, "
+            f"{max(lines, 0):,} lines found.",
+        )
     try:
         values = np.loadtxt(
             io.StringIO(text[start:stop].decode("ascii")), dtype=np.float64, ndmin=2

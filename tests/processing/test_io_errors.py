@@ -142,3 +142,12 @@ def test_reading_never_modifies_the_input(shared_data):
         before = (hashlib.sha256(path.read_bytes()).hexdigest(), path.stat().st_mtime_ns)
         read_scan(path)
         assert (hashlib.sha256(path.read_bytes()).hexdigest(), path.stat().st_mtime_ns) == before
+
+
+def test_ascii_ply_cut_mid_line_is_reported_as_truncated(tmp_path):
+    rows = "".join(f"{i} {i + 1} {i + 2}\n" for i in range(50))
+    whole = PLY_HEADER.format(n=50) + rows
+    path = tmp_path / "cut.ply"
+    path.write_text(whole[: len(whole) - 200])  # stops in the middle of a vertex line
+    with pytest.raises(ScanReadError, match=r"cut\.ply.*truncated: 50 vertices declared"):
+        read_scan(path)
