@@ -235,6 +235,7 @@ def _run_info(args: argparse.Namespace) -> dict[str, Any]:
         "class_field": class_field,
         "classes": classes,
         "class_names": {k: dict(v) for k, v in cloud.class_names.items()},
+        "notes": list(cloud.notes),
         "seconds": seconds,
     }
 
@@ -257,6 +258,7 @@ def _summarise_info(result: dict[str, Any]) -> str:
     if result["classes"]:
         counts = ", ".join(f"{code}: {n:,}" for code, n in result["classes"].items())
         lines.append(f"classes ({result['class_field']}): {counts}")
+    lines.extend(f"note: {note}" for note in result["notes"])
     return "\n".join(lines)
 
 

@@ -391,3 +391,14 @@ def test_preprocess_smooths_a_segmented_cloud_class_by_class(tmp_path):
     low = wall_points[wall_points[:, 2] < 0.1]
     # Each wall point stays on the wall plane x = 0 (noise 3 mm, smoothing only shrinks it).
     assert np.abs(low[:, 0]).max() < 0.012
+
+
+def test_info_reports_skipped_points_as_notes(tmp_path):
+    path = tmp_path / "gaps.xyz"
+    path.write_text("1 2 3\nnan 2 3\n4 5 6\n")
+    result = run_json("info", path)
+    assert result["points"] == 2
+    assert result["notes"] == [
+        "1 of 3 points in gaps.xyz had NaN or infinite coordinates and were skipped."
+    ]
+    assert "note: 1 of 3 points" in run_main("info", path).stdout
