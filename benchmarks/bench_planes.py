@@ -12,6 +12,8 @@ Run from the repository root::
 2. Full ``segment_building`` on the 1M points (thresholds from the generator's
    geometry, distance 0.02), seconds.
 3. ``segment_building`` on a 50k random subsample (the live preview), ms.
+4. The same full run with ``ground_model="terrain"`` (outdoor/airborne ground),
+   and ``suggest_thresholds`` on the 1M points, seconds.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import argparse
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +33,7 @@ from processing.building import BuildingParams, segment_building  # noqa: E402
 from processing.metrics import compare_labels  # noqa: E402
 from processing.ransac import PlaneParams, fit_plane  # noqa: E402
 from processing.synthetic import TRUTH, building_geometry, generate_building  # noqa: E402
+from processing.thresholds import suggest_thresholds  # noqa: E402
 
 
 def _timed(function, repeats: int):
@@ -117,6 +121,21 @@ def main() -> int:
     print(
         f"| preview | {len(preview):,} | {t_prev * 1e3:.0f} ms (limit 100 ms: "
         f"{0.1 / t_prev:.1f}x margin) | {seg_prev.planes.n_planes} | {oa_prev:.4f} |"
+    )
+    terrain_params = replace(bparams, ground_model="terrain")
+    t_terrain, seg_terrain = _timed(
+        lambda run: segment_building(points, terrain_params, rng=run), args.repeats
+    )
+    oa_terrain = compare_labels(seg_terrain.labels, truth).overall_accuracy
+    t_suggest, suggestion = _timed(lambda run: suggest_thresholds(points, rng=run), args.repeats)
+    print(
+        f"| full, terrain ground model | {len(points):,} | {t_terrain:.2f} s | "
+        f"{seg_terrain.planes.n_planes} | {oa_terrain:.4f} |"
+    )
+    print(
+        f"suggest_thresholds on {len(points):,} points: {t_suggest:.2f} s "
+        f"(noise {suggestion.noise_level * 1e3:.2f} mm, true 5 mm; distance "
+        f"{suggestion.distance_threshold:.4f})"
     )
     return 0
 

@@ -3,7 +3,9 @@
 Overall accuracy, mean class accuracy, per-class IoU and mIoU (as PAPERS.md §3
 reports segmentation), and the building-filtering measures of PAPERS.md §1:
 correctness = TP / (TP + FP), completeness = TP / (TP + FN),
-quality = TP / (TP + FP + FN), per class (one class against the rest).
+quality = TP / (TP + FP + FN), per class (one class against the rest), and
+for any boolean selection (:func:`filtering_quality`, e.g. our wall + roof
+classes against ASPRS class 6).
 
 Examples
 --------
@@ -150,4 +152,79 @@ def compare_labels(
         correctness=dict(zip(codes, correctness.tolist(), strict=True)),
         completeness=dict(zip(codes, completeness.tolist(), strict=True)),
         quality=dict(zip(codes, quality.tolist(), strict=True)),
+    )
+
+
+@dataclass(frozen=True)
+class FilteringQuality:
+    """Building-filtering measures of one class against the rest (PAPERS.md §1).
+
+    NaN where undefined (nothing predicted for correctness, nothing true for
+    completeness, neither for quality).
+    """
+
+    correctness: float
+    completeness: float
+    quality: float
+    true_positives: int
+    false_positives: int
+    false_negatives: int
+
+
+def _as_mask(values: np.ndarray, what: str) -> np.ndarray:
+    array = np.asarray(values)
+    if array.ndim != 1 or array.dtype.kind != "b":
+        raise InvalidParameterError(
+            f"{what} must be a 1-D boolean mask, got {array.dtype} of shape {array.shape}."
+        )
+    return array
+
+
+def filtering_quality(predicted: np.ndarray, truth: np.ndarray) -> FilteringQuality:
+    """Correctness, completeness and quality of a boolean per-point selection.
+
+    Parameters
+    ----------
+    predicted, truth
+        (N,) boolean masks of the same points, e.g. ``np.isin(labels, (WALL, ROOF))``
+        and ``classification == 6`` (ASPRS building).
+
+    Returns
+    -------
+    FilteringQuality
+        correctness = TP / (TP + FP), completeness = TP / (TP + FN),
+        quality = TP / (TP + FP + FN).
+
+    Raises
+    ------
+    InvalidParameterError
+        Not 1-D boolean masks, or of different lengths.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> q = filtering_quality(np.array([1, 1, 0, 0], bool), np.array([1, 0, 1, 0], bool))
+    >>> q.correctness, q.completeness, round(q.quality, 3)
+    (0.5, 0.5, 0.333)
+    """
+    pred = _as_mask(predicted, "Predicted selection")
+    true = _as_mask(truth, "True selection")
+    if len(pred) != len(true):
+        raise InvalidParameterError(
+            f"Predicted ({len(pred)}) and true ({len(true)}) selections differ in length."
+        )
+    tp = int(np.count_nonzero(pred & true))
+    fp = int(np.count_nonzero(pred & ~true))
+    fn = int(np.count_nonzero(~pred & true))
+
+    def ratio(numerator: int, denominator: int) -> float:
+        return numerator / denominator if denominator else float("nan")
+
+    return FilteringQuality(
+        correctness=ratio(tp, tp + fp),
+        completeness=ratio(tp, tp + fn),
+        quality=ratio(tp, tp + fp + fn),
+        true_positives=tp,
+        false_positives=fp,
+        false_negatives=fn,
     )

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from processing.errors import InvalidParameterError
-from processing.metrics import compare_labels
+from processing.metrics import compare_labels, filtering_quality
 
 
 def test_two_class_example_by_hand():
@@ -80,3 +80,34 @@ def test_float_codes_that_are_integers_are_accepted():
 def test_bad_labels_raise(predicted, truth):
     with pytest.raises(InvalidParameterError):
         compare_labels(predicted, truth)
+
+
+def test_filtering_quality_by_hand():
+    truth = np.array([1, 1, 1, 0, 0, 0, 0, 1], dtype=bool)
+    predicted = np.array([1, 1, 0, 1, 0, 0, 0, 0], dtype=bool)
+    q = filtering_quality(predicted, truth)  # TP 2, FP 1, FN 2
+    assert (q.true_positives, q.false_positives, q.false_negatives) == (2, 1, 2)
+    assert q.correctness == pytest.approx(2 / 3)
+    assert q.completeness == pytest.approx(2 / 4)
+    assert q.quality == pytest.approx(2 / 5)
+    # Agrees with the per-class measures of compare_labels.
+    r = compare_labels(predicted.astype(int), truth.astype(int))
+    assert (r.correctness[1], r.completeness[1], r.quality[1]) == pytest.approx(
+        (q.correctness, q.completeness, q.quality)
+    )
+    empty = filtering_quality(np.zeros(3, bool), np.zeros(3, bool))
+    assert math.isnan(empty.correctness) and math.isnan(empty.quality)
+
+
+@pytest.mark.parametrize(
+    ("predicted", "truth"),
+    [
+        (np.array([1, 0]), np.array([True, False])),
+        (np.array([True]), np.array([True, False])),
+        (np.ones((2, 2), bool), np.ones((2, 2), bool)),
+    ],
+    ids=["integers", "length", "2-D"],
+)
+def test_filtering_quality_rejects_bad_masks(predicted, truth):
+    with pytest.raises(InvalidParameterError):
+        filtering_quality(predicted, truth)

@@ -194,3 +194,55 @@ def test_defaults_follow_the_paper():
     params = PlaneParams()
     assert (params.distance_threshold, params.confidence) == (0.1, 0.95)
     assert (params.max_iterations, params.min_inliers, params.max_planes) == (1000, 50, 30)
+
+
+_DEGENERATE_RNG = np.random.default_rng(21)
+
+
+@pytest.mark.parametrize(
+    "points",
+    [
+        np.ones((200, 3)),
+        np.repeat(np.array([[0.0, 0, 0], [1.0, 1, 1]]), 100, axis=0),
+        np.c_[np.zeros(100), np.zeros(100), np.linspace(0, 5, 100)],
+        np.zeros((3, 3)),
+    ],
+    ids=["one point repeated", "two points repeated", "vertical line", "3 coincident"],
+)
+def test_no_plane_in_degenerate_clouds(points):
+    with pytest.raises(InvalidCloudError, match="collinear or coincident"):
+        fit_plane(points, rng=0)
+    seg = segment_planes(points, PlaneParams(distance_threshold=0.01, min_width=0.3), rng=0)
+    assert seg.n_planes == 0 and (seg.plane_id == -1).all()
+
+
+def test_duplicated_points_share_their_plane():
+    xy = _DEGENERATE_RNG.uniform(0, 5, (500, 2))
+    points = np.repeat(np.c_[xy, np.zeros(500)], 4, axis=0)  # every point four times
+    seg = segment_planes(points, PlaneParams(distance_threshold=0.01, min_width=0.3), rng=0)
+    assert seg.n_planes == 1
+    copies = seg.plane_id.reshape(500, 4)
+    assert (copies == copies[:, :1]).all()  # the copies of a point agree
+    # Duplicates make the cloud look denser to the sliver guard, which then trims a
+    # few sparse corner points (1.4 % here); without duplicates it keeps all 500.
+    assert (seg.plane_id == 0).mean() > 0.97
+
+
+def test_ten_points_on_a_plane_are_fitted_exactly():
+    points = np.c_[_DEGENERATE_RNG.uniform(0, 1, (10, 2)), np.full(10, 2.0)]
+    plane, mask = fit_plane(points, PlaneParams(distance_threshold=1e-6), rng=0)
+    assert mask.all() and abs(plane.offset + 2.0) < 1e-9 and plane.normal[2] == pytest.approx(1)
+    # Fewer points than min_inliers: no plane, and no error.
+    assert segment_planes(points, rng=0).n_planes == 0
+
+
+@pytest.mark.parametrize("far", [0.0, 1e4, 5e6])
+def test_far_from_the_origin_millimetre_planes_keep_their_accuracy(far):
+    # Callers should shift survey coordinates (PointCloud.from_global does), but plain
+    # arrays far from the origin must not lose the 1 mm noise in float32 either.
+    rng = np.random.default_rng(4)
+    points = np.c_[rng.uniform(0, 20, (5000, 2)), 0.001 * rng.standard_normal(5000)]
+    plane, mask = fit_plane(points + far, PlaneParams(distance_threshold=0.004), rng=0)
+    assert mask.mean() > 0.99
+    assert plane.rmse < 0.0015
+    assert plane.normal[2] == pytest.approx(1.0, abs=1e-6)
