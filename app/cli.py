@@ -34,6 +34,9 @@ import numpy as np
 PROG = "buildscan"
 COMMANDS = ("info", "preprocess", "planes", "compare", "generate")
 
+#: Scene units per metre, for the few defaults that are physical lengths.
+UNITS_PER_METRE = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "ft": 1 / 0.3048, "us-ft": 3937 / 1200}
+
 EXIT_OK = 0
 EXIT_UNEXPECTED = 1
 EXIT_USAGE = 2
@@ -369,9 +372,13 @@ def _run_planes(args: argparse.Namespace) -> dict[str, Any]:
         }.items()
         if value is not None
     }
-    building_kwargs = {}
-    if args.min_width is not None:
-        building_kwargs["min_plane_width"] = args.min_width
+    units_per_metre = UNITS_PER_METRE[args.units]
+    building_kwargs: dict[str, Any] = {"ground_model": args.ground}
+    # The sliver guard is a length in metres (PAPERS.md gives none; 0.5 m keeps
+    # columns whole); in other scene units it scales with them.
+    building_kwargs["min_plane_width"] = (
+        args.min_width if args.min_width is not None else 0.5 * units_per_metre
+    )
     # Fail on bad parameters before the (possibly long) read.
     PlaneParams(
         **({"distance_threshold": args.distance} if args.distance is not None else {}),
@@ -392,7 +399,9 @@ def _run_planes(args: argparse.Namespace) -> dict[str, Any]:
         from processing.thresholds import suggest_thresholds
 
         start = time.perf_counter()
-        suggestion = suggest_thresholds(cloud.points, rng=args.seed)
+        suggestion = suggest_thresholds(
+            cloud.points, rng=args.seed, units_per_metre=units_per_metre, ground_model=args.ground
+        )
         suggest_seconds = time.perf_counter() - start
         suggested = {
             "distance_threshold": float(suggestion.distance_threshold),
@@ -465,6 +474,8 @@ def _run_planes(args: argparse.Namespace) -> dict[str, Any]:
         "file": str(Path(args.file)),
         "points": len(cloud),
         "distance": distance,
+        "ground": args.ground,
+        "units": args.units,
         "heights": list(heights),
         "distance_source": "given" if args.distance is not None else "suggested",
         "heights_source": "given" if args.heights is not None else "suggested",
@@ -694,7 +705,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-width",
         type=_non_negative_float,
         metavar="W",
-        help="ignore plane parts narrower than W (scene units; default 0.5, 0 = classic RANSAC)",
+        help="ignore plane parts narrower than W (scene units; default 0.5 m in --units, 0 = classic RANSAC)",
+    )
+    planes.add_argument(
+        "--ground",
+        choices=("plane", "terrain"),
+        default="plane",
+        help="heights above the floor plane (buildings, TLS; default) or above a terrain "
+        "surface (airborne or sloping sites)",
+    )
+    planes.add_argument(
+        "--units",
+        choices=tuple(UNITS_PER_METRE),
+        default="m",
+        help="scene units, for the metre-based defaults (default m; us-ft for US survey feet)",
     )
     planes.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
     planes.add_argument(

@@ -402,3 +402,20 @@ def test_info_reports_skipped_points_as_notes(tmp_path):
         "1 of 3 points in gaps.xyz had NaN or infinite coordinates and were skipped."
     ]
     assert "note: 1 of 3 points" in run_main("info", path).stdout
+
+
+def test_planes_on_an_airborne_scan_uses_the_terrain_ground_when_asked(shared_data, tmp_path):
+    scan = shared_data / "pdal/sample_c.las"
+    flat = run_json("planes", scan, "--out", tmp_path / "plane.las")
+    terrain = run_json(
+        "planes", scan, "--ground", "terrain", "--units", "m", "--out", tmp_path / "terrain.las"
+    )
+    assert (flat["ground"], terrain["ground"]) == ("plane", "terrain")
+    # The crop is mostly one building (ASPRS 6: 12,525 of 14,408 points); one floor plane
+    # cannot follow its terrain, the terrain model can.
+    labelled = read_scan(tmp_path / "terrain.las")
+    truth_building = labelled.fields["original_classification"] == 6
+    ours = np.isin(labelled.fields["classification"], [65, 67])
+    completeness = (ours & truth_building).sum() / truth_building.sum()
+    assert completeness > 0.95
+    assert terrain["classes"]["Roof"] > 2 * flat["classes"].get("Roof", 0)
