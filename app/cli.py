@@ -31,11 +31,10 @@ from typing import Any, NoReturn
 
 import numpy as np
 
+from processing.units import UNITS_PER_METRE
+
 PROG = "buildscan"
 COMMANDS = ("info", "preprocess", "planes", "compare", "generate")
-
-#: Scene units per metre, for the few defaults that are physical lengths.
-UNITS_PER_METRE = {"m": 1.0, "cm": 100.0, "mm": 1000.0, "ft": 1 / 0.3048, "us-ft": 3937 / 1200}
 
 EXIT_OK = 0
 EXIT_UNEXPECTED = 1

@@ -22,6 +22,7 @@ from app.state import BUILDING_CLASS_FIELD, PLANE_ID_FIELD, Layer, SessionState
 from app.workers import Worker, WorkerPool
 from processing.cloud import PointCloud
 from processing.errors import BuildScanError
+from processing.units import UNITS_PER_METRE
 
 #: Points the live preview segments (PAPERS.md §1 gives no number: small enough for ~100 ms).
 PREVIEW_POINTS = 50_000
@@ -393,7 +394,16 @@ class Controller(QObject):
             max_planes=int(p["max_planes"]),
         )
         heights = tuple(sorted(float(h) for h in p.get("height_thresholds", [])))
-        return BuildingParams(planes=planes, height_thresholds=heights)
+        return BuildingParams(
+            planes=planes,
+            height_thresholds=heights,
+            ground_model=str(p.get("ground_model", "plane")),
+            # 0.5 m keeps columns from being cut into planar slivers (processing.building).
+            min_plane_width=0.5 * self._units_per_metre(),
+        )
+
+    def _units_per_metre(self) -> float:
+        return UNITS_PER_METRE.get(str(self.state.parameters("ransac").get("units", "m")), 1.0)
 
     def run_segmentation(self) -> Worker | None:
         from processing.building import segment_building
@@ -474,6 +484,8 @@ class Controller(QObject):
             suggest_thresholds,
             points,
             rng=SEGMENTATION_SEED,
+            units_per_metre=self._units_per_metre(),
+            ground_model=str(self.state.parameters("ransac").get("ground_model", "plane")),
             pass_progress=False,
             pass_cancel=False,
             returned=done,

@@ -34,6 +34,8 @@ DEFAULT_PARAMETERS: dict[str, dict] = {
         "min_inliers": 50,
         "max_planes": 30,
         "confidence": 0.95,
+        "ground_model": "plane",
+        "units": "m",
         "live_preview": True,
     },
     "preprocess": {"voxel_size": 0.05, "k": 20, "alpha": 2.0, "sigma": 0.05},

@@ -5,6 +5,7 @@ from __future__ import annotations
 from PySide6.QtCore import QSignalBlocker, Qt, Signal
 from PySide6.QtWidgets import (
     QCheckBox,
+    QComboBox,
     QDoubleSpinBox,
     QFormLayout,
     QGroupBox,
@@ -18,6 +19,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.state import SessionState
+from processing.units import UNIT_NAMES
 from widgets.slider_spin import SliderSpin
 
 SECTION = "ransac"
@@ -70,6 +72,26 @@ class RansacPanel(QWidget):
             "Probability P that RANSAC finds the best plane; sets the trial count."
         )
         self.confidence.valueChanged.connect(lambda v: self._edit(confidence=float(v)))
+        self.combo_ground = QComboBox(objectName="combo_ground_model")
+        self.combo_ground.addItem("Floor plane (buildings, TLS)", "plane")
+        self.combo_ground.addItem("Terrain (airborne, sloping site)", "terrain")
+        self.combo_ground.setToolTip(
+            "Heights are measured above the largest low horizontal plane, or above a "
+            "terrain surface that follows slopes (progressive morphological filter)."
+        )
+        self.combo_ground.currentIndexChanged.connect(
+            lambda _: self._edit(ground_model=self.combo_ground.currentData())
+        )
+        self.combo_units = QComboBox(objectName="combo_units")
+        for key, label in UNIT_NAMES.items():
+            self.combo_units.addItem(label, key)
+        self.combo_units.setToolTip(
+            "Units of the scan's coordinates; the few defaults that are physical lengths "
+            "(0.5 m minimum plane width, 2 m storey) are scaled to them."
+        )
+        self.combo_units.currentIndexChanged.connect(
+            lambda _: self._edit(units=self.combo_units.currentData())
+        )
         for spin in (self.min_inliers, self.max_planes, self.confidence):
             spin.setKeyboardTracking(False)
             spin.setAlignment(Qt.AlignmentFlag.AlignRight)
@@ -80,6 +102,8 @@ class RansacPanel(QWidget):
         planes_form.addRow("Min inliers", self.min_inliers)
         planes_form.addRow("Max planes", self.max_planes)
         planes_form.addRow("Confidence", self.confidence)
+        planes_form.addRow("Ground", self.combo_ground)
+        planes_form.addRow("Scene units", self.combo_units)
 
         heights_box = QGroupBox("Height bands (above floor)")
         self._heights_layout = QVBoxLayout(heights_box)
@@ -238,6 +262,13 @@ class RansacPanel(QWidget):
             self.max_planes.setValue(int(params.get("max_planes", 30)))
         with QSignalBlocker(self.confidence):
             self.confidence.setValue(float(params.get("confidence", 0.95)))
+        for combo, key, default in (
+            (self.combo_ground, "ground_model", "plane"),
+            (self.combo_units, "units", "m"),
+        ):
+            with QSignalBlocker(combo):
+                index = combo.findData(params.get(key, default))
+                combo.setCurrentIndex(max(index, 0))
         with QSignalBlocker(self.check_live_preview):
             self.check_live_preview.setChecked(bool(params.get("live_preview", True)))
         heights = list(params.get("height_thresholds", []))

@@ -44,6 +44,27 @@ def test_the_distance_slider_and_spin_box_edit_the_state_together(qtbot):
     assert len(changes) == count + 1
 
 
+def test_ground_model_and_units_edit_the_segmentation_parameters(qtbot, tmp_path):
+    from app.controller import Controller
+    from app.settings import AppSettings
+
+    state = SessionState()
+    panel = RansacPanel(state)
+    qtbot.addWidget(panel)
+    panel.combo_ground.setCurrentIndex(panel.combo_ground.findData("terrain"))
+    panel.combo_units.setCurrentIndex(panel.combo_units.findData("us-ft"))
+    assert state.parameters("ransac")["ground_model"] == "terrain"
+    assert state.parameters("ransac")["units"] == "us-ft"
+    # The controller turns them into the core's parameters: the metre-based plane-width
+    # guard is scaled to the scene's units.
+    controller = Controller(state, AppSettings(tmp_path / "settings.ini"))
+    params = controller.building_params()
+    assert params.ground_model == "terrain"
+    assert params.min_plane_width == pytest.approx(0.5 * 3937 / 1200)
+    state.set_parameters("ransac", ground_model="plane")  # from outside: the combo follows
+    assert panel.combo_ground.currentData() == "plane"
+
+
 def test_height_threshold_rows_can_be_added_and_removed(qtbot):
     state = SessionState()
     state.set_parameters("ransac", height_thresholds=[1.0])
