@@ -34,7 +34,7 @@ import numpy as np
 from processing.units import UNITS_PER_METRE
 
 PROG = "buildscan"
-COMMANDS = ("info", "preprocess", "planes", "compare", "generate")
+COMMANDS = ("info", "preprocess", "planes", "compare", "generate", "distance")
 
 EXIT_OK = 0
 EXIT_UNEXPECTED = 1
@@ -612,6 +612,155 @@ def _origin(text: str) -> tuple[float, float, float]:
     return values
 
 
+# --- distance ----------------------------------------------------------------------------------
+def _threshold_pair(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(part) for part in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected CAUTION,DANGER distances such as 0.1,0.5, got {text!r}"
+        ) from None
+    if len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(
+            f"expected two distances >= 0 such as 0.1,0.5, got {text!r}"
+        )
+    if not values[0] < values[1]:
+        raise argparse.ArgumentTypeError(
+            f"the caution distance must be below the danger distance, got {text!r}"
+        )
+    return values[0], values[1]
+
+
+def _check_folder(path: str) -> None:
+    from processing.errors import ScanWriteError
+
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
+
+
+def _read_reference(path: str, current_shift: np.ndarray):
+    """A design model (mesh, IFC) or, for scan formats, a point-cloud reference."""
+    from processing.errors import ScanReadError
+    from processing.io import read_scan
+    from processing.models import MODEL_EXTENSIONS, load_design_model
+
+    target = Path(path)
+    suffix = target.suffix.lower()
+    # A PLY may hold a mesh or a scan: it is tried as a mesh first.
+    if suffix == ".ply":
+        try:
+            return load_design_model(target, current_shift=current_shift)
+        except ScanReadError as mesh_error:
+            try:
+                return read_scan(target, current_shift=current_shift)
+            except ScanReadError:
+                raise mesh_error from None
+    if suffix in MODEL_EXTENSIONS:
+        return load_design_model(target, current_shift=current_shift)
+    return read_scan(target, current_shift=current_shift)
+
+
+def _run_distance(args: argparse.Namespace) -> dict[str, Any]:
+    from processing.distance import DistanceParams, compute_distance_map
+    from processing.models import DesignModel
+    from processing.risk import ObjectParams, RiskThresholds, classify_bands, find_risk_objects
+
+    # Validate every parameter and output before the (possibly long) reads.
+    thresholds = RiskThresholds(*args.thresholds)
+    distance_params = DistanceParams(signed=args.signed, max_distance=args.max_distance)
+    object_params = ObjectParams(min_distance=thresholds.caution, label_field=args.labels)
+    if args.out is not None:
+        _check_output(args.out)
+    for path in (args.objects, args.report):
+        if path is not None:
+            _check_folder(path)
+
+    total_start = time.perf_counter()
+    cloud = _read(args.scan)
+    if args.labels is not None:
+        _field(cloud, args.labels, args.scan)
+    reference = _read_reference(args.model, cloud.shift)
+    read_seconds = time.perf_counter() - total_start
+
+    start = time.perf_counter()
+    distance_map = compute_distance_map(cloud, reference, distance_params)
+    distance_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    model = reference if isinstance(reference, DesignModel) else None
+    analysis = find_risk_objects(cloud, distance_map, thresholds, object_params, model=model)
+    object_seconds = time.perf_counter() - start
+
+    result: dict[str, Any] = {"scan": str(Path(args.scan)), "model": str(Path(args.model))}
+    result.update(distance_map.summary())
+    result.update(
+        {
+            "signed": distance_map.signed,
+            "points": len(cloud),
+            "thresholds": {"caution": thresholds.caution, "danger": thresholds.danger},
+            "bands": analysis.bands,
+            "objects": [item.to_row() for item in analysis.objects],
+            "read_seconds": read_seconds,
+            "distance_seconds": distance_seconds,
+            "object_seconds": object_seconds,
+        }
+    )
+    if args.out is not None:
+        from processing.io import write_scan
+
+        bands = classify_bands(distance_map.distance, thresholds)
+        written = cloud.with_field("distance", distance_map.distance).with_field("risk_band", bands)
+        result["out"] = write_scan(written, Path(args.out))
+    if args.objects is not None:
+        from processing.report import write_objects_csv
+
+        result["objects_csv"] = write_objects_csv(analysis, args.objects)
+    if args.report is not None:
+        from processing.report import write_html_report
+
+        result["report"] = write_html_report(
+            analysis,
+            args.report,
+            distance_map=distance_map,
+            title=f"{Path(args.scan).name} against {Path(args.model).name}",
+            settings={
+                "scan": str(Path(args.scan)),
+                "design model": str(Path(args.model)),
+                "signed distances": distance_map.signed,
+                "maximum distance": "none" if args.max_distance is None else args.max_distance,
+                "label field": args.labels or "none",
+            },
+        )
+    result["seconds"] = time.perf_counter() - total_start
+    return result
+
+
+def _summarise_distance(result: dict[str, Any]) -> str:
+    kind = "signed" if result["signed"] else "unsigned"
+    figures = ", ".join(
+        f"{key} {'n/a' if result.get(key) is None else _fmt(result[key])}"
+        for key in ("median", "mean", "p95", "max")
+    )
+    lines = [
+        f"{result['scan']} against {result['model']}: {result['points']:,} points, "
+        f"{kind} distances {figures}",
+        "bands: " + ", ".join(f"{name} {count:,}" for name, count in result["bands"].items()),
+        f"{len(result['objects'])} objects off the design",
+    ]
+    for row in result["objects"][:10]:
+        label = row["class_name"] or "object"
+        lines.append(
+            f"  {row['id']:>3}: {label} ({row['risk_level']} risk, score {row['risk_score']:.2f}), "
+            f"{row['n_points']:,} points at ({row['centroid_x']:.2f}, {row['centroid_y']:.2f}, "
+            f"{row['centroid_z']:.2f}), median distance {_fmt(row['distance_median'])}"
+        )
+    for key in ("out", "objects_csv", "report"):
+        if key in result:
+            lines.append(f"wrote {result[key]}")
+    return "\n".join(lines)
+
+
 # --- parser ----------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the subcommands (the GUI form is handled before it)."""
@@ -766,6 +915,42 @@ def build_parser() -> argparse.ArgumentParser:
     )
     generate.add_argument("--out", required=True, metavar="OUT", help="output scan file")
     generate.set_defaults(run=_run_generate, summary=_summarise_generate)
+
+    distance = commands.add_parser(
+        "distance",
+        parents=[common],
+        help="distance of a scan to its design model: safety bands and risk objects",
+        description="Measures every scan point's distance to the design model (a mesh, an IFC "
+        "file or a reference scan; PAPERS.md §3), counts the safe/caution/danger bands and "
+        "lists the objects standing off the design, highest risk first.",
+    )
+    distance.add_argument("scan", metavar="SCAN")
+    distance.add_argument("model", metavar="MODEL", help="mesh (obj, stl, ply, gltf), IFC or scan")
+    distance.add_argument(
+        "--signed", action="store_true", help="signed distances (positive outside the model)"
+    )
+    distance.add_argument(
+        "--max-distance",
+        type=_positive_float,
+        metavar="M",
+        help="search radius against a reference scan (points beyond get inf)",
+    )
+    distance.add_argument(
+        "--thresholds",
+        type=_threshold_pair,
+        default=(0.1, 0.5),
+        metavar="CAUTION,DANGER",
+        help="band limits in scene units (default 0.1,0.5)",
+    )
+    distance.add_argument(
+        "--labels", metavar="FIELD", help="label field giving each object its class"
+    )
+    distance.add_argument(
+        "--out", metavar="OUT", help="scan file with fields 'distance' and 'risk_band'"
+    )
+    distance.add_argument("--objects", metavar="CSV", help="object table as CSV")
+    distance.add_argument("--report", metavar="HTML", help="self-contained HTML report")
+    distance.set_defaults(run=_run_distance, summary=_summarise_distance)
     return parser
 
 
