@@ -560,23 +560,39 @@ def _run_generate(args: argparse.Namespace) -> dict[str, Any]:
     _check_output(args.out)
     from processing.cloud import PointCloud
     from processing.io import write_scan
-    from processing.synthetic import TRUTH, generate_building
 
-    cloud = generate_building(
-        args.points,
-        kind=args.kind,
-        noise=args.noise,
-        outlier_fraction=args.outliers,
-        rng=args.seed,
-    )
-    if args.origin is not None:
-        # Survey-style coordinates: the shift is then chosen as on load.
-        moved = cloud.points + np.asarray(args.origin, dtype=np.float64)
-        cloud = PointCloud.from_global(moved, cloud.fields, class_names=cloud.class_names)
+    model_path = None
+    if args.kind == "site":
+        from processing.models import write_obj
+        from processing.site import TRUTH_CLASS, generate_site
+
+        model_path = Path(
+            args.model or Path(args.out).with_name(Path(args.out).stem + "_design.obj")
+        )
+        cloud, model = generate_site(
+            n_points=args.points, displaced_stack=args.displaced, rng=args.seed, origin=args.origin
+        )
+        truth_field = TRUTH_CLASS
+        write_obj(model, model_path)
+    else:
+        from processing.synthetic import TRUTH, generate_building
+
+        cloud = generate_building(
+            args.points,
+            kind=args.kind,
+            noise=args.noise,
+            outlier_fraction=args.outliers,
+            rng=args.seed,
+        )
+        truth_field = TRUTH
+        if args.origin is not None:
+            # Survey-style coordinates: the shift is then chosen as on load.
+            moved = cloud.points + np.asarray(args.origin, dtype=np.float64)
+            cloud = PointCloud.from_global(moved, cloud.fields, class_names=cloud.class_names)
     cloud = cloud.replace(name=Path(args.out).stem)
     out = write_scan(cloud, Path(args.out))
-    truth = cloud.fields[TRUTH]
-    names = cloud.class_names.get(TRUTH, {})
+    truth = cloud.fields[truth_field]
+    names = cloud.class_names.get(truth_field, {})
     return {
         "kind": args.kind,
         "points": len(cloud),
@@ -584,20 +600,25 @@ def _run_generate(args: argparse.Namespace) -> dict[str, Any]:
         "noise": args.noise,
         "outliers": args.outliers,
         "shift": cloud.shift,
+        "truth_field": truth_field,
         "classes": {
             names.get(int(c), str(int(c))): int(n)
             for c, n in zip(*np.unique(truth, return_counts=True), strict=True)
         },
         "seconds": time.perf_counter() - start,
         "out": out,
+        "model": model_path,
     }
 
 
 def _summarise_generate(result: dict[str, Any]) -> str:
-    return (
+    text = (
         f"{result['out']}: synthetic {result['kind']}, {result['points']:,} points "
-        f"(seed {result['seed']}), ground truth in field 'truth'"
+        f"(seed {result['seed']}), ground truth in field '{result['truth_field']}'"
     )
+    if result["model"] is not None:
+        text += f"\ndesign model: {result['model']}"
+    return text
 
 
 def _origin(text: str) -> tuple[float, float, float]:
@@ -899,7 +920,24 @@ def build_parser() -> argparse.ArgumentParser:
         description="Samples a heritage temple or a hall like a terrestrial scan (noise, "
         "outliers, colours) and writes it with the true class of every point in field 'truth'.",
     )
-    generate.add_argument("--kind", choices=("temple", "hall"), default="temple")
+    generate.add_argument(
+        "--kind",
+        choices=("temple", "hall", "site"),
+        default="temple",
+        help="a heritage temple, a hall, or a construction site with its design model",
+    )
+    generate.add_argument(
+        "--model",
+        metavar="OBJ",
+        help="site only: where to write the design model (default OUT_design.obj)",
+    )
+    generate.add_argument(
+        "--displaced",
+        type=_non_negative_float,
+        default=2.0,
+        metavar="M",
+        help="site only: how far the material stack stands from its designed place (m)",
+    )
     generate.add_argument("--points", type=_positive_int, default=200_000, metavar="N")
     generate.add_argument(
         "--noise", type=_non_negative_float, default=0.005, metavar="SIGMA", help="metres"

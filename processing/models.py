@@ -493,3 +493,28 @@ def _read_ifc(
         np.concatenate(element_blocks),
         tuple(elements),
     )
+
+
+def write_obj(model: DesignModel, path: str | Path) -> Path:
+    """Write ``model`` as a Wavefront OBJ in global coordinates, one ``o`` group per element.
+
+    Coordinates are written with 4 decimals (0.1 mm), enough at survey scale; the
+    file reads back with :func:`load_design_model`, elements named by their labels.
+    Atomic: an existing file at ``path`` is replaced only when the write succeeded.
+    """
+    from processing.atomic import atomic_output
+
+    target = Path(path)
+    order = np.argsort(model.triangle_element, kind="stable")
+    groups = model.triangle_element[order]
+    with atomic_output(target) as tmp, open(tmp, "w", encoding="utf-8") as handle:
+        handle.write(f"# {model.name or target.stem}: written by BuildScan\n")
+        np.savetxt(handle, model.global_vertices, fmt="v %.4f %.4f %.4f")
+        starts = np.flatnonzero(np.r_[True, groups[1:] != groups[:-1]])
+        for begin, end in zip(starts, np.r_[starts[1:], len(groups)], strict=True):
+            element = int(groups[begin])
+            if element >= 0:
+                item = model.elements[element]
+                handle.write(f"o {item.name or item.ifc_type or f'element_{element}'}\n")
+            np.savetxt(handle, model.triangles[order[begin:end]] + 1, fmt="f %d %d %d")
+    return target

@@ -8,6 +8,7 @@ more than the packed records of one chunk besides the result.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,10 @@ _SKIP = {"X", "Y", "Z", "red", "green", "blue"}
 # Intensity is kept even when zero (a real, if dark, return); an all-zero
 # classification means "never classified" and says nothing, so it is dropped.
 _ALWAYS = {INTENSITY}
+
+#: Where BuildScan keeps the names of label fields in a LAS file (a VLR, JSON).
+CLASS_NAMES_USER_ID = "BuildScan"
+CLASS_NAMES_RECORD_ID = 1001
 
 
 def _laz_backend():
@@ -119,11 +124,47 @@ def read_las(
     if np.any(better != shift):
         points += shift - better
         shift = better
-    return RawScan(
-        local_points=points,
-        shift=shift,
-        fields=fields,
-        class_names={CLASSIFICATION: dict(ASPRS_CLASS_NAMES)} if CLASSIFICATION in fields else {},
+    class_names = {CLASSIFICATION: dict(ASPRS_CLASS_NAMES)} if CLASSIFICATION in fields else {}
+    for name, names in _stored_class_names(header).items():
+        if name in fields:
+            class_names[name] = {**class_names.get(name, {}), **names}
+    return RawScan(local_points=points, shift=shift, fields=fields, class_names=class_names)
+
+
+def _stored_class_names(header) -> dict[str, dict[int, str]]:
+    """Class names BuildScan stored in its VLR; a damaged record is ignored, not fatal."""
+    for vlr in header.vlrs:
+        if vlr.user_id == CLASS_NAMES_USER_ID and vlr.record_id == CLASS_NAMES_RECORD_ID:
+            try:
+                data = json.loads(bytes(vlr.record_data).decode("utf-8"))
+                return {
+                    str(field): {int(code): str(label) for code, label in names.items()}
+                    for field, names in data.items()
+                }
+            except (ValueError, AttributeError, TypeError):
+                return {}
+    return {}
+
+
+def _class_names_vlr(cloud: PointCloud, label_field: str | None, written: set[str]):
+    """A VLR holding the names of the written label fields (LAS has nowhere else for them)."""
+    import laspy
+
+    renamed = {label_field: CLASSIFICATION} if label_field is not None else {}
+    if label_field is not None and label_field != CLASSIFICATION:
+        renamed[CLASSIFICATION] = "original_classification"
+    data = {}
+    for field, names in cloud.class_names.items():
+        target = renamed.get(field, field)
+        if target in written and names and dict(names) != ASPRS_CLASS_NAMES:
+            data[target] = {str(code): label for code, label in names.items()}
+    if not data:
+        return None
+    return laspy.VLR(
+        user_id=CLASS_NAMES_USER_ID,
+        record_id=CLASS_NAMES_RECORD_ID,
+        description="BuildScan class names (JSON)",
+        record_data=json.dumps(data).encode("utf-8"),
     )
 
 
@@ -296,6 +337,12 @@ def write_las(
         las[name] = values
     for param, values in zip(extra_params, columns.values(), strict=True):
         las[param.name] = values
+    written = {CLASSIFICATION} if labels is not None else set()
+    written.update(standard_columns)
+    written.update(param.name for param in extra_params)
+    names_vlr = _class_names_vlr(cloud, label_field, written)
+    if names_vlr is not None:
+        las.vlrs.append(names_vlr)
     report(progress, 0.6, f"Writing {target.name}")
     compress = target.suffix.lower() == ".laz"
     las.write(path, do_compress=compress, laz_backend=_laz_backend() if compress else None)

@@ -92,3 +92,25 @@ def test_chunked_reading_joins_chunks_exactly(shared_data, monkeypatch):
     las = laspy.read(path)
     assert np.array_equal(chunked.fields["gps_time"], np.asarray(las.gps_time))
     assert np.array_equal(chunked.fields["intensity"], np.asarray(las.intensity, np.float32))
+
+
+def test_class_names_of_label_fields_survive_a_las_round_trip(tmp_path):
+    import numpy as np
+
+    from processing.cloud import PointCloud
+    from processing.io import read_scan, write_scan
+
+    points = np.random.default_rng(0).random((50, 3)) * 10 + [500_000, 4_000_000, 0]
+    labels = np.repeat([65, 67], 25).astype(np.int32)
+    truth = np.repeat([1, 2], 25).astype(np.int32)
+    cloud = PointCloud.from_global(
+        points,
+        {"building_class": labels, "truth": truth},
+        class_names={"building_class": {65: "Wall", 67: "Roof"}, "truth": {1: "a", 2: "b"}},
+    )
+    back = read_scan(write_scan(cloud, tmp_path / "named.laz", label_field="building_class"))
+    # The label went into classification and keeps its names; the extra-bytes label too.
+    assert back.class_names["classification"][65] == "Wall"
+    assert back.class_names["classification"][2] == "Ground"  # ASPRS names still there
+    assert back.class_names["truth"] == {1: "a", 2: "b"}
+    np.testing.assert_array_equal(back.fields["classification"], labels)

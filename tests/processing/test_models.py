@@ -305,3 +305,24 @@ def test_ifc_loading_can_be_cancelled(tmp_path):
 
     with pytest.raises(OperationCancelled):
         load_design_model(path, cancel=cancel)
+
+
+def _faces_by_element(model):
+    """(element name, rounded corner coordinates) of every triangle, order-free."""
+    names = [e.name or e.ifc_type for e in model.elements]
+    return sorted(
+        (names[g] if g >= 0 else "", tuple(sorted(np.round(model.global_vertices[t], 3).ravel())))
+        for t, g in zip(model.triangles, model.triangle_element, strict=True)
+    )
+
+
+def test_write_obj_round_trips_geometry_and_elements_at_survey_coordinates(tmp_path):
+    from processing.models import write_obj
+    from processing.site import generate_site
+
+    _, model = generate_site(n_points=5_000, rng=2, origin=(505_000.0, 4_475_000.0, 12.0))
+    again = load_design_model(write_obj(model, tmp_path / "design.obj"))
+    np.testing.assert_allclose(again.global_vertices, model.global_vertices, atol=1e-4)
+    assert len(again.elements) == len(model.elements)
+    # Faces are regrouped by element in the file; each keeps its element.
+    assert _faces_by_element(again) == _faces_by_element(model)
