@@ -738,12 +738,16 @@ def _run_distance(args: argparse.Namespace) -> dict[str, Any]:
 
         result["objects_csv"] = write_objects_csv(analysis, args.objects)
     if args.report is not None:
-        from processing.report import write_html_report
+        from processing.report import plan_views_png, write_html_report
 
         result["report"] = write_html_report(
             analysis,
             args.report,
             distance_map=distance_map,
+            # No 3-D viewport on the command line: plan and elevations drawn by matplotlib.
+            screenshots=plan_views_png(
+                cloud.points, classify_bands(distance_map.distance, thresholds)
+            ),
             title=f"{Path(args.scan).name} against {Path(args.model).name}",
             settings={
                 "scan": str(Path(args.scan)),

@@ -34,6 +34,7 @@ from processing.risk import (
     BAND_NAMES,
     OBJECT_COLUMNS,
     RiskAnalysis,
+    band_colours,
     distance_histogram,
 )
 
@@ -127,6 +128,48 @@ def histogram_png(distance: np.ndarray, analysis: RiskAnalysis, *, bins: int = 5
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
     return buffer.getvalue()
+
+
+def plan_views_png(
+    points: np.ndarray,
+    bands: np.ndarray,
+    *,
+    max_points: int = 150_000,
+    rng: int = 0,
+) -> list[bytes]:
+    """Plan and two elevations of the scan coloured by safety band, as PNGs.
+
+    The report's "views" when no 3-D viewport is at hand (the command line): a
+    scatter of at most ``max_points`` points per view, danger drawn last so it is
+    never hidden behind safe points, equal axes in scene units.
+    """
+    from matplotlib.figure import Figure
+
+    points = np.asarray(points, dtype=np.float64)
+    bands = np.asarray(bands)
+    index = np.arange(len(points))
+    if len(index) > max_points:
+        index = np.sort(np.random.default_rng(rng).choice(len(points), max_points, replace=False))
+    index = index[np.argsort(bands[index], kind="stable")]
+    colours = band_colours(bands[index]) / 255.0
+    views = []
+    for title, (a, b), labels in (
+        ("Plan (from above)", (0, 1), ("x (local, m)", "y (local, m)")),
+        ("Elevation (from the south)", (0, 2), ("x (local, m)", "z (m)")),
+        ("Elevation (from the east)", (1, 2), ("y (local, m)", "z (m)")),
+    ):
+        figure = Figure(figsize=(7, 4), dpi=100)
+        axes = figure.add_subplot()
+        axes.scatter(points[index, a], points[index, b], c=colours, s=0.5, linewidths=0)
+        axes.set_aspect("equal", adjustable="datalim")
+        axes.set_title(title)
+        axes.set_xlabel(labels[0])
+        axes.set_ylabel(labels[1])
+        figure.tight_layout()
+        buffer = io.BytesIO()
+        figure.savefig(buffer, format="png")
+        views.append(buffer.getvalue())
+    return views
 
 
 def _img(png: bytes, alt: str) -> str:

@@ -92,7 +92,8 @@ def test_distance_to_a_mesh_prints_figures_bands_objects_and_writes_every_output
         rows = list(csv.DictReader(handle))
     assert [r["class_name"] for r in rows] == [o["class_name"] for o in result["objects"]]
     page = report.read_text()
-    assert "data:image/png;base64," in page and page.count('<tr class="object"') == len(rows)
+    assert page.count("data:image/png;base64,") == 4  # histogram + plan + two elevations
+    assert page.count('<tr class="object"') == len(rows)
     assert result["out"] == str(out) and result["report"] == str(report)
 
 

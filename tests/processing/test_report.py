@@ -131,3 +131,24 @@ def test_html_report_refuses_non_png_screenshots(tmp_path, analysis_and_map):
     with pytest.raises(InvalidParameterError, match="Screenshot 1"):
         write_html_report(analysis, tmp_path / "r.html", distance_map=dmap, screenshots=[b"GIF89a"])
     assert not (tmp_path / "r.html").exists()
+
+
+def test_plan_views_are_three_pngs_with_danger_drawn_on_top():
+    from processing.report import plan_views_png
+
+    rng = np.random.default_rng(0)
+    points = rng.random((5000, 3)) * [20, 10, 5]
+    bands = (points[:, 0] > 15).astype(np.int8) * 2  # a danger strip at the east end
+    views = plan_views_png(points, bands, max_points=2000)
+    assert len(views) == 3
+    assert all(v.startswith(b"\x89PNG\r\n\x1a\n") for v in views)
+    import io
+
+    from matplotlib.image import imread
+
+    plan = imread(io.BytesIO(views[0]))[..., :3]
+    red = (plan[..., 0] > 0.7) & (plan[..., 1] < 0.35) & (plan[..., 2] < 0.3)
+    green = (plan[..., 1] > 0.45) & (plan[..., 0] < 0.3)
+    assert red.any() and green.any()
+    # The danger strip is on the right of the plan, the safe points on the left.
+    assert np.flatnonzero(red.any(axis=0)).mean() > np.flatnonzero(green.any(axis=0)).mean()
