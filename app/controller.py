@@ -18,10 +18,20 @@ from PySide6.QtGui import QUndoStack
 
 from app.commands import AddLayerCommand, RemoveLayerCommand
 from app.settings import AppSettings
-from app.state import BUILDING_CLASS_FIELD, PLANE_ID_FIELD, Layer, SessionState
+from app.state import (
+    BUILDING_CLASS_FIELD,
+    DISTANCE_FIELD,
+    PLANE_ID_FIELD,
+    RISK_BAND_FIELD,
+    RISK_BANDS_MODE,
+    Layer,
+    RiskResult,
+    SessionState,
+)
 from app.workers import Worker, WorkerPool
-from processing.cloud import PointCloud
+from processing.cloud import CLASSIFICATION, PointCloud
 from processing.errors import BuildScanError
+from processing.progress import sub_progress
 from processing.units import UNITS_PER_METRE
 
 #: Points the live preview segments (PAPERS.md §1 gives no number: small enough for ~100 ms).
@@ -67,6 +77,9 @@ class Controller(QObject):
     project_folder_changed = Signal(str)
     file_opened = Signal(int)  # layer id
     segmentation_finished = Signal(int)  # result layer id
+    design_model_loaded = Signal()
+    risk_computed = Signal(int)  # result layer id
+    risk_exported = Signal(str)  # path written
 
     def __init__(
         self, state: SessionState, settings: AppSettings, parent: QObject | None = None
@@ -89,6 +102,9 @@ class Controller(QObject):
         self._preview_timer.setInterval(PREVIEW_DEBOUNCE_MS)
         self._preview_timer.timeout.connect(self._start_preview)
         self._shut_down = False
+        # (cloud, model, signed, DistanceMap) of the last Compute: a Compute with new
+        # thresholds on the same scan and model only regroups the objects.
+        self._distance_cache: tuple | None = None
         state.parameters_changed.connect(self._on_parameters_changed)
         state.current_layer_changed.connect(lambda _id: self.clear_preview())
         state.layer_changed.connect(self._on_layer_changed)
@@ -172,12 +188,14 @@ class Controller(QObject):
         operation: str,
         hide_parent: bool = False,
         extra: dict | None = None,
+        colour_by: str | None = None,
     ) -> Layer:
         layer = self.state.new_layer(
             cloud,
             parent_id=parent.id if parent is not None else None,
             operation=operation,
             extra=extra,
+            colour_by=colour_by,
         )
         self.undo_stack.push(AddLayerCommand(self.state, layer, text, hide_parent=hide_parent))
         self.state.record(
@@ -593,3 +611,241 @@ class Controller(QObject):
         if self.preview is not None:
             self.preview = None
             self.preview_cleared.emit()
+
+    # risk maps (issue 5) -----------------------------------------------------------
+    @staticmethod
+    def _import_open3d_here() -> None:
+        """Import Open3D on the GUI thread before a worker uses it.
+
+        Measured here (Open3D 0.20, PySide6 6.12): when Open3D is first imported on a
+        pool thread while the GUI thread runs its event loop, a later
+        ``RaycastingScene.add_triangles`` on a pool thread never returns. Importing it
+        on the GUI thread first avoids the hang; it costs about a second, once.
+        """
+        import open3d  # noqa: F401
+
+    def load_design_model(self, path) -> Worker:
+        """Read a design model (mesh or IFC) on a worker into the session's local frame."""
+        from processing.models import load_design_model
+
+        path = Path(path)
+        self.settings.set_last_folder(path.parent)
+        self._import_open3d_here()
+
+        def loaded(model, p=path) -> None:
+            self.state.set_design_model(model)
+            self.status_message.emit(
+                f"Loaded design model {p.name}: {len(model.triangles):,} triangles"
+                + (f", {len(model.elements):,} elements." if model.elements else "."),
+                6000,
+            )
+            self.design_model_loaded.emit()
+
+        return self._run(
+            f"Loading model {path.name}",
+            load_design_model,
+            path,
+            current_shift=self.state.shift,
+            returned=loaded,
+            context=f"Loading the design model {path}",
+        )
+
+    def compute_risk(self) -> Worker | None:
+        """Distances of the current layer to the design model, then the risk objects.
+
+        The result is a new layer (undoable) with the fields ``distance`` and
+        ``risk_band``, and the session's :class:`RiskResult`.
+        """
+        from processing.distance import DistanceParams, compute_distance_map
+        from processing.risk import (
+            BAND_COLOURS,
+            BAND_NAMES,
+            ObjectParams,
+            RiskThresholds,
+            classify_bands,
+            find_risk_objects,
+        )
+
+        layer = self.state.risk_source_layer()
+        model = self.state.design_model
+        if layer is None:
+            self.status_message.emit("Open a scan first.", 4000)
+            return None
+        if model is None:
+            self.status_message.emit("Load a design model first (Risk panel ▸ Load model…).", 5000)
+            return None
+        p = self.state.parameters("risk")
+        try:
+            thresholds = RiskThresholds(caution=float(p["caution"]), danger=float(p["danger"]))
+            distance_params = DistanceParams(signed=bool(p.get("signed", False)))
+            label_field = next(
+                (
+                    name
+                    for name in (
+                        BUILDING_CLASS_FIELD,
+                        CLASSIFICATION,
+                        *layer.cloud.label_field_names(),
+                    )
+                    if name in layer.cloud.label_field_names() and name != RISK_BAND_FIELD
+                ),
+                None,
+            )
+            object_params = ObjectParams(min_distance=thresholds.caution, label_field=label_field)
+        except BuildScanError as error:
+            self._report_error(f"Computing the risk map of '{layer.name}'", error)
+            return None
+        cloud = layer.cloud
+        self._import_open3d_here()
+        cache = self._distance_cache
+        cached = (
+            cache[3]
+            if cache is not None
+            and cache[0] is cloud
+            and cache[1] is model
+            and cache[2] == distance_params.signed
+            else None
+        )
+
+        def job(*, progress=None, cancel=None):
+            started = time.perf_counter()
+            distance_map = cached
+            if distance_map is None:
+                distance_map = compute_distance_map(
+                    cloud,
+                    model,
+                    distance_params,
+                    progress=sub_progress(progress, 0.0, 0.8),
+                    cancel=cancel,
+                )
+            analysis = find_risk_objects(
+                cloud,
+                distance_map,
+                thresholds,
+                object_params,
+                model=model,
+                progress=sub_progress(progress, 0.8 if cached is None else 0.0, 1.0),
+                cancel=cancel,
+            )
+            bands = classify_bands(distance_map.distance, thresholds)
+            return distance_map, analysis, bands, time.perf_counter() - started
+
+        settings = {
+            "caution": thresholds.caution,
+            "danger": thresholds.danger,
+            "signed": distance_params.signed,
+            "model": model.name or (str(model.source) if model.source else ""),
+        }
+
+        def done(outcome, parent=layer, used=settings, m=model) -> None:
+            distance_map, analysis, bands, seconds = outcome
+            self._distance_cache = (parent.cloud, m, used["signed"], distance_map)
+            if not self.state.has_layer(parent.id):
+                return
+            result_cloud = (
+                parent.cloud.with_field(
+                    DISTANCE_FIELD, np.asarray(distance_map.distance, dtype=np.float32)
+                )
+                .with_field(
+                    RISK_BAND_FIELD,
+                    np.asarray(bands, dtype=np.int8),
+                    class_names={int(k): str(v) for k, v in BAND_NAMES.items()},
+                )
+                .replace(name=f"{parent.name} · risk")
+            )
+            for code, rgb in BAND_COLOURS.items():
+                self.state.set_class_colour(RISK_BAND_FIELD, int(code), tuple(rgb))
+            new = self._push_layer(
+                result_cloud,
+                f"Risk map of '{parent.name}'",
+                parent=parent,
+                operation="risk",
+                hide_parent=True,
+                extra=used,
+                colour_by=RISK_BANDS_MODE,
+            )
+            self.state.set_risk_result(
+                RiskResult(
+                    layer_id=new.id,
+                    source_layer_id=parent.id,
+                    distance_map=distance_map,
+                    analysis=analysis,
+                    model_name=str(used["model"] or "the design model"),
+                    seconds=float(seconds),
+                )
+            )
+            summary = distance_map.summary()
+            self.status_message.emit(
+                f"Risk map of {parent.name}: median distance {summary['median']:.3f}, "
+                f"{len(analysis.objects)} objects ({seconds:.1f} s).",
+                8000,
+            )
+            self.risk_computed.emit(new.id)
+
+        return self._run(
+            f"Risk map of {layer.name}",
+            job,
+            returned=done,
+            context=f"Computing the risk map of '{layer.name}'",
+        )
+
+    def export_risk_csv(self, path) -> Worker | None:
+        """Write the object table of the session's risk result as CSV."""
+        from processing.report import write_objects_csv
+
+        result = self.state.risk_result
+        if result is None:
+            self.status_message.emit("Compute a risk map first.", 4000)
+            return None
+        path = Path(path)
+        self.settings.set_last_folder(path.parent)
+        return self._run(
+            f"Exporting {path.name}",
+            write_objects_csv,
+            result.analysis,
+            path,
+            pass_progress=False,
+            pass_cancel=False,
+            returned=lambda written: self._on_risk_exported(written),
+            context=f"Exporting the risk objects to {path}",
+        )
+
+    def export_risk_report(self, path, screenshots=()) -> Worker | None:
+        """Write the HTML report of the session's risk result (``screenshots``: PNG bytes)."""
+        from processing.report import write_html_report
+
+        result = self.state.risk_result
+        if result is None:
+            self.status_message.emit("Compute a risk map first.", 4000)
+            return None
+        path = Path(path)
+        self.settings.set_last_folder(path.parent)
+        layer_name = (
+            self.state.layer(result.layer_id).name
+            if self.state.has_layer(result.layer_id)
+            else "scan"
+        )
+        settings = {
+            "scan": layer_name,
+            "design model": result.model_name,
+            "caution threshold (m)": result.analysis.thresholds.caution,
+            "danger threshold (m)": result.analysis.thresholds.danger,
+            "signed distances": bool(result.distance_map.signed),
+        }
+        return self._run(
+            f"Exporting {path.name}",
+            write_html_report,
+            result.analysis,
+            path,
+            distance_map=result.distance_map,
+            title=f"Risk map — {layer_name}",
+            screenshots=tuple(screenshots),
+            settings=settings,
+            pass_progress=False,
+            pass_cancel=False,
+            returned=lambda written: self._on_risk_exported(written),
+            context=f"Exporting the risk report to {path}",
+        )
+
+    def _on_risk_exported(self, written) -> None:
+        self.status_message.emit(f"Exported {Path(written).name}.", 5000)
+        self.risk_exported.emit(str(written))

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QSize, Qt, Signal
+from PySide6.QtCore import QSize, Qt, QTimer, Signal
 from PySide6.QtGui import QAction, QIcon, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
@@ -34,18 +34,33 @@ from app.colouring import (
 )
 from app.controller import Controller, PreviewResult
 from app.settings import AppSettings
-from app.state import BUILDING_CLASS_FIELD, SessionState
+from app.state import (
+    BUILDING_CLASS_FIELD,
+    DISTANCE_FIELD,
+    DISTANCE_MODE,
+    RISK_BANDS_MODE,
+    SessionState,
+)
 from processing.cloud import INTENSITY, RGB
 from widgets.layers_panel import LayersPanel, format_shift
 from widgets.legend_panel import LegendPanel
 from widgets.preprocess_panel import PreprocessPanel
 from widgets.ransac_panel import RansacPanel
+from widgets.risk_panel import RiskPanel
 from widgets.viewport import PREVIEW_KEY, Viewport
 
 REPO = Path(__file__).resolve().parents[1]
 ICON_PATH = REPO / "resources" / "icons" / "buildscan.svg"
 PROJECT_FILTER = "BuildScan project folder"
 DOCK_MIN_WIDTH = 280
+#: Viewport key of the design model's mesh.
+MODEL_KEY = "design_model"
+#: Opacity of the design model: enough to see where it is, little enough to see the scan in it.
+MODEL_OPACITY = 0.3
+MODEL_FILTER = (
+    "Design models (*.ifc *.obj *.stl *.ply *.gltf *.glb *.off);;IFC (*.ifc);;"
+    "Meshes (*.obj *.stl *.ply *.gltf *.glb *.off);;All files (*)"
+)
 
 
 class MainWindow(QMainWindow):
@@ -88,6 +103,8 @@ class MainWindow(QMainWindow):
         self.preprocess_panel = PreprocessPanel(self.state)
         self.ransac_panel = RansacPanel(self.state)
         self.legend_panel = LegendPanel(self.state, remember_colour=self.settings.set_class_colour)
+        self.risk_panel = RiskPanel(self.state)
+        self.highlighted_object: int | None = None
         self.dock_layers = self._dock(
             "Layers", "dock_layers", self.layers_panel, Qt.DockWidgetArea.LeftDockWidgetArea
         )
@@ -105,6 +122,16 @@ class MainWindow(QMainWindow):
         )
         self.dock_legend = self._dock(
             "Class legend", "dock_legend", self.legend_panel, Qt.DockWidgetArea.RightDockWidgetArea
+        )
+        self.dock_risk = self._dock(
+            "Risk map", "dock_risk", self.risk_panel, Qt.DockWidgetArea.RightDockWidgetArea
+        )
+        # A tab beside the segmentation panel: both are the right column's main tool.
+        self.tabifyDockWidget(self.dock_ransac, self.dock_risk)
+        self.dock_ransac.raise_()
+        self.dock_risk.visibilityChanged.connect(
+            # After the dock layout has settled, or the resize is undone by it.
+            lambda visible: QTimer.singleShot(0, self._give_risk_dock_room) if visible else None
         )
         self.resizeDocks(
             [self.dock_layers, self.dock_ransac], [300, 380], Qt.Orientation.Horizontal
@@ -321,7 +348,13 @@ class MainWindow(QMainWindow):
         view_menu.addAction(self.action_point_size_up)
         view_menu.addAction(self.action_point_size_down)
         view_menu.addSeparator()
-        for dock in (self.dock_layers, self.dock_preprocess, self.dock_ransac, self.dock_legend):
+        for dock in (
+            self.dock_layers,
+            self.dock_preprocess,
+            self.dock_ransac,
+            self.dock_risk,
+            self.dock_legend,
+        ):
             view_menu.addAction(dock.toggleViewAction())
         help_menu = menu.addMenu("&Help")
         help_menu.addAction(self.action_shortcuts)
@@ -374,6 +407,14 @@ class MainWindow(QMainWindow):
         self.preprocess_panel.run_requested.connect(c.run_preprocess)
         self.ransac_panel.suggest_requested.connect(c.suggest_thresholds)
         self.ransac_panel.run_requested.connect(c.run_segmentation)
+        s.design_model_changed.connect(self._draw_design_model)
+        s.risk_result_changed.connect(lambda: self.highlight_risk_object(None))
+        c.risk_computed.connect(lambda _id: self.show_risk_panel())
+        self.risk_panel.load_model_requested.connect(self.load_model_dialog)
+        self.risk_panel.compute_requested.connect(c.compute_risk)
+        self.risk_panel.object_activated.connect(self.fly_to_risk_object)
+        self.risk_panel.export_csv_requested.connect(self.export_risk_csv_dialog)
+        self.risk_panel.export_report_requested.connect(self.export_risk_report_dialog)
         c.undo_stack.cleanChanged.connect(lambda _clean: self._update_title())
 
     def _restore_window(self) -> None:
@@ -453,6 +494,26 @@ class MainWindow(QMainWindow):
                 hidden=self.state.hidden_classes(mode),
                 visible=visible,
             )
+        elif mode == RISK_BANDS_MODE and DISTANCE_FIELD in cloud.fields:
+            self.viewport.show_cloud(
+                layer_id, points, rgb=self._risk_band_rgb(layer_id), visible=visible
+            )
+        elif mode == DISTANCE_MODE and DISTANCE_FIELD in cloud.fields:
+            distance = np.asarray(self._display_field(layer_id, DISTANCE_FIELD), np.float64)
+            signed = bool(np.nanmin(distance, initial=0.0) < 0.0)
+            # inf (beyond a cloud reference's search radius) is drawn as "no value" grey.
+            distance = np.where(np.isfinite(distance), distance, np.nan)
+            _, danger = self.state.risk_thresholds()
+            top = max(robust_range(np.abs(distance))[1], 1.5 * danger)
+            self.viewport.show_cloud(
+                layer_id,
+                points,
+                scalars=distance if signed else np.abs(distance),
+                scalar_title="Signed dist. (m)" if signed else "Distance (m)",
+                cmap=str(self.state.parameters("risk").get("cmap", "viridis")),
+                clim=(-top, top) if signed else (0.0, top),
+                visible=visible,
+            )
         elif mode == RGB and RGB in cloud.fields:
             self.viewport.show_cloud(
                 layer_id,
@@ -479,6 +540,16 @@ class MainWindow(QMainWindow):
         self._update_scalar_bar()
         self._update_status()
 
+    def _risk_band_rgb(self, layer_id: int) -> np.ndarray:
+        """Band colours of a risk layer's drawn points at the current thresholds (live)."""
+        from processing.risk import BAND_COLOURS, RiskThresholds, classify_bands
+
+        caution, danger = self.state.risk_thresholds()
+        distance = self._display_field(layer_id, DISTANCE_FIELD)
+        bands = classify_bands(distance, RiskThresholds(caution=caution, danger=danger))
+        lut = np.array([BAND_COLOURS[code] for code in sorted(BAND_COLOURS)], dtype=np.uint8)
+        return lut[np.asarray(bands, dtype=np.intp)]
+
     def _update_scalar_bar(self) -> None:
         current = self.state.current_id
         if self._previewing(current) or not self.viewport.has_cloud(current):
@@ -500,9 +571,14 @@ class MainWindow(QMainWindow):
                 10000,
             )
         if len(self.state.layers) == 1:
+            if self.state.design_model is not None:
+                self._draw_design_model()  # now in the first scan's frame
             self.viewport.reset_camera()
 
     def _on_layer_removed(self, layer_id: int) -> None:
+        result = self.state.risk_result
+        if result is not None and result.layer_id == layer_id:
+            self.highlight_risk_object(None)
         self._display_cache.pop(layer_id, None)
         self.viewport.remove(layer_id)
         self._update_status()
@@ -527,8 +603,139 @@ class MainWindow(QMainWindow):
         if self.controller.preview is not None and field_name == BUILDING_CLASS_FIELD:
             self._draw_preview(self.controller.preview, emit=False)
 
-    def _on_parameters_changed(self, _section: str) -> None:
+    def _on_parameters_changed(self, section: str) -> None:
         self.settings.set_parameters(self.state.all_parameters())
+        if section == "risk":
+            # Thresholds recolour the bands live; the distances are not recomputed.
+            for layer in self.state.layers:
+                if layer.colour_by in (RISK_BANDS_MODE, DISTANCE_MODE):
+                    self._draw_layer(layer.id)
+            self.viewport.set_mesh_visible(MODEL_KEY, self._model_shown())
+
+    # risk map ---------------------------------------------------------------------
+    def _model_shown(self) -> bool:
+        return bool(self.state.parameters("risk").get("show_model", True))
+
+    def _draw_design_model(self) -> None:
+        if self._closed:
+            return
+        model = self.state.design_model
+        if model is None:
+            self.viewport.remove(MODEL_KEY)
+            return
+        shift = self.state.shift
+        if shift is not None and not np.allclose(model.shift, shift):
+            model = model.with_shift(shift)
+        self.viewport.show_mesh(
+            MODEL_KEY,
+            model.vertices,
+            model.triangles,
+            opacity=MODEL_OPACITY,
+            visible=self._model_shown(),
+        )
+        if not self.state.layers:
+            self.viewport.reset_camera()
+
+    def _give_risk_dock_room(self) -> None:
+        """Let the risk panel (histogram, object table, exports) show whole if it can.
+
+        The legend below keeps at least its own minimum; the risk dock never shrinks here.
+        """
+        if self._closed or not self.dock_legend.isVisible():
+            return
+        total = self.dock_risk.height() + self.dock_legend.height()
+        title = self.dock_risk.height() - self.dock_risk.widget().height()
+        # The tab bar under the tabified docks is part of neither dock's height.
+        need = self.risk_panel.sizeHint().height() + title + 2 * self.fontMetrics().lineSpacing()
+        legend_need = self.legend_panel.minimumSizeHint().height() + title
+        wanted = min(need, total - legend_need)
+        if total > 0 and wanted > self.dock_risk.height():
+            self.resizeDocks(
+                [self.dock_risk, self.dock_legend],
+                [wanted, total - wanted],
+                Qt.Orientation.Vertical,
+            )
+
+    def show_risk_panel(self) -> None:
+        self.dock_risk.show()
+        self.dock_risk.raise_()
+        QTimer.singleShot(0, self._give_risk_dock_room)
+
+    def fly_to_risk_object(self, index: int) -> None:
+        """Fly the camera to object ``index`` of the risk result and highlight its points."""
+        result = self.state.risk_result
+        if result is None or not self.state.has_layer(result.layer_id):
+            return
+        objects = result.analysis.objects
+        if not 0 <= index < len(objects):
+            return
+        obj = objects[index]
+        cloud = self.state.layer(result.layer_id).cloud
+        centre = np.asarray(obj.centroid, dtype=np.float64) - cloud.shift
+        radius = max(0.5 * float(np.linalg.norm(obj.extents)), 0.5)
+        self.highlight_risk_object(index)
+        self.viewport.fly_to(centre, radius)
+
+    def highlight_risk_object(self, index: int | None) -> None:
+        result = self.state.risk_result
+        if (
+            index is None
+            or result is None
+            or not self.state.has_layer(result.layer_id)
+            or not 0 <= index < len(result.analysis.objects)
+        ):
+            self.highlighted_object = None
+            self.viewport.highlight(None)
+            return
+        obj = result.analysis.objects[index]
+        points = self.state.layer(result.layer_id).cloud.points[np.asarray(obj.indices)]
+        self.highlighted_object = index
+        self.viewport.highlight(points)
+
+    def load_model_dialog(self) -> None:
+        path, _ = QFileDialog.getOpenFileName(
+            self, "Load design model", self.settings.last_folder(), MODEL_FILTER
+        )
+        if path:
+            self.controller.load_design_model(path)
+
+    def _risk_file_stem(self) -> str:
+        result = self.state.risk_result
+        if result is None or not self.state.has_layer(result.layer_id):
+            return "risk"
+        name = self.state.layer(result.layer_id).name
+        return name.replace(" · ", "_").replace(" ", "_")
+
+    def export_risk_csv_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(
+            self,
+            "Export risk objects",
+            str(Path(self.settings.last_folder()) / f"{self._risk_file_stem()}_objects.csv"),
+            "CSV (*.csv)",
+        )
+        if path:
+            self.controller.export_risk_csv(path)
+
+    def export_risk_report_dialog(self) -> None:
+        path, _ = QFileDialog.getSaveFileName(
+            self,
+            "Export risk report",
+            str(Path(self.settings.last_folder()) / f"{self._risk_file_stem()}_report.html"),
+            "HTML report (*.html)",
+        )
+        if path:
+            self.export_risk_report(path)
+
+    def export_risk_report(self, path):
+        """Write the HTML report with three views of the scene (iso, top, front)."""
+        if self.state.risk_result is None:
+            self.statusBar().showMessage("Compute a risk map first.", 4000)
+            return None
+        try:
+            screenshots = self.viewport.view_screenshots(("iso", "top", "front"))
+        except RuntimeError:
+            screenshots = []
+        return self.controller.export_risk_report(path, screenshots=screenshots)
 
     # preview ----------------------------------------------------------------------
     def _draw_preview(self, preview: PreviewResult, *, emit: bool = True) -> None:
@@ -629,6 +836,7 @@ class MainWindow(QMainWindow):
         self.action_run_segmentation.setEnabled(not busy)
         self.ransac_panel.set_busy(busy)
         self.preprocess_panel.set_busy(busy)
+        self.risk_panel.set_busy(busy)
         if not busy:
             self.progress_job.setRange(0, 1000)
             self.progress_job.setValue(0)

@@ -26,6 +26,15 @@ MAX_DISPLAY_POINTS = 3_000_000
 BUILDING_CLASS_FIELD = "building_class"
 PLANE_ID_FIELD = "plane_id"
 
+#: Fields the risk map writes on its result layer (issue 5): distance to the design model
+#: (scene units) and the safety band (0 safe, 1 caution, 2 danger) at Compute's thresholds.
+DISTANCE_FIELD = "distance"
+RISK_BAND_FIELD = "risk_band"
+#: Display modes of a risk layer that are not plain fields: safety bands recomputed from the
+#: distance at the current thresholds (live as the sliders move), and the continuous distance.
+RISK_BANDS_MODE = "@risk_bands"
+DISTANCE_MODE = "@distance"
+
 #: Defaults of the editable parameters; RANSAC values follow PAPERS.md section 1.
 DEFAULT_PARAMETERS: dict[str, dict] = {
     "ransac": {
@@ -39,6 +48,14 @@ DEFAULT_PARAMETERS: dict[str, dict] = {
         "live_preview": True,
     },
     "preprocess": {"voxel_size": 0.05, "k": 20, "alpha": 2.0, "sigma": 0.05},
+    # 0.1 m caution, 0.5 m danger: the example thresholds of issue 5 (processing.risk defaults).
+    "risk": {
+        "caution": 0.1,
+        "danger": 0.5,
+        "signed": False,
+        "show_model": True,
+        "cmap": "viridis",
+    },
 }
 
 Rgb = tuple[int, int, int]
@@ -73,8 +90,22 @@ class Layer:
         return name in self.cloud.label_field_names()
 
 
+@dataclass(frozen=True, eq=False)
+class RiskResult:
+    """A computed risk map: the layer it was written to, the distance map and the objects."""
+
+    layer_id: int
+    source_layer_id: int
+    distance_map: object  # processing.distance.DistanceMap
+    analysis: object  # processing.risk.RiskAnalysis
+    model_name: str
+    seconds: float = 0.0
+
+
 def default_colouring(cloud: PointCloud) -> str:
-    """What a new layer is coloured by: its classes, then its colour, then height."""
+    """What a new layer is coloured by: risk bands, its classes, then its colour, then height."""
+    if DISTANCE_FIELD in cloud.scalar_field_names():
+        return RISK_BANDS_MODE
     if BUILDING_CLASS_FIELD in cloud.fields:
         return BUILDING_CLASS_FIELD
     if RGB in cloud.fields:
@@ -87,6 +118,9 @@ def default_colouring(cloud: PointCloud) -> str:
 def colouring_choices(cloud: PointCloud) -> list[tuple[str, str]]:
     """(mode, label) pairs a layer can be coloured by."""
     choices: list[tuple[str, str]] = []
+    if DISTANCE_FIELD in cloud.scalar_field_names():
+        choices.append((RISK_BANDS_MODE, "Risk bands (thresholds)"))
+        choices.append((DISTANCE_MODE, "Distance to model"))
     if RGB in cloud.fields and cloud.fields[RGB].ndim == 2:
         choices.append((RGB, "RGB colour"))
     choices.append((HEIGHT_MODE, "Height (z)"))
@@ -128,6 +162,8 @@ class SessionState(QObject):
     class_visibility_changed = Signal(str)
     parameters_changed = Signal(str)
     history_changed = Signal()
+    design_model_changed = Signal()
+    risk_result_changed = Signal()
 
     def __init__(
         self,
@@ -147,6 +183,8 @@ class SessionState(QObject):
         self._history: list[dict] = []
         self._remembered_colour = remembered_colour
         self.max_display_points = max_display_points
+        self._design_model = None
+        self._risk_result: RiskResult | None = None
 
     # layers ---------------------------------------------------------------------------
     @property
@@ -230,6 +268,7 @@ class SessionState(QObject):
     def clear(self) -> None:
         for layer in list(self._layers):
             self.remove_layer(layer.id)
+        self.set_risk_result(None)
         self._history.clear()
         self.history_changed.emit()
 
@@ -325,6 +364,44 @@ class SessionState(QObject):
             hidden.add(int(code))
         if hidden != before:
             self.class_visibility_changed.emit(field_name)
+
+    # risk map (issue 5) ----------------------------------------------------------------
+    @property
+    def design_model(self):
+        """The loaded design model (processing.models.DesignModel) or None."""
+        return self._design_model
+
+    def set_design_model(self, model) -> None:
+        if model is not self._design_model:
+            self._design_model = model
+            self.design_model_changed.emit()
+
+    @property
+    def risk_result(self) -> RiskResult | None:
+        """The last risk map, or None; it is shown only while its layer is in the session."""
+        return self._risk_result
+
+    def set_risk_result(self, result: RiskResult | None) -> None:
+        if result is not self._risk_result:
+            self._risk_result = result
+            self.risk_result_changed.emit()
+
+    def risk_source_layer(self) -> Layer | None:
+        """The scan a risk map measures: the current layer, or the one a risk layer came from."""
+        layer = self.current_layer
+        if (
+            layer is not None
+            and layer.operation == "risk"
+            and layer.parent_id is not None
+            and self.has_layer(layer.parent_id)
+        ):
+            return self.layer(layer.parent_id)
+        return layer
+
+    def risk_thresholds(self) -> tuple[float, float]:
+        """(caution, danger) of the risk section, in scene units."""
+        p = self._parameters.get("risk", {})
+        return float(p.get("caution", 0.1)), float(p.get("danger", 0.5))
 
     # parameters -----------------------------------------------------------------------
     def parameters(self, section: str) -> dict:

@@ -26,6 +26,19 @@ OFFSCREEN_PLATFORMS = {"offscreen", "minimal"}
 BACKGROUND_BOTTOM = "#1f2329"
 BACKGROUND_TOP = "#4a5260"
 PREVIEW_KEY = "preview"
+#: Key of the point subset drawn on top of everything by :meth:`Viewport.highlight`.
+HIGHLIGHT_KEY = "highlight"
+HIGHLIGHT_COLOUR = (255, 40, 220)
+#: Camera flights are this long and this smooth (a quarter second reads as a move, not a jump).
+FLY_DURATION_MS = 250
+FLY_STEPS = 10
+#: Named views of :meth:`Viewport.view_screenshots` (direction from the target to the camera, up).
+VIEW_DIRECTIONS = {
+    "iso": ((1.0, -1.0, 0.8), (0.0, 0.0, 1.0)),
+    "top": ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0)),
+    "front": ((0.0, -1.0, 0.25), (0.0, 0.0, 1.0)),
+    "side": ((1.0, 0.0, 0.25), (0.0, 0.0, 1.0)),
+}
 #: MSAA samples per pixel (0: off). Measured under Xvfb/llvmpipe at 1600x1000: a
 #: frame of 50k points 63 -> 21 ms, of 1M points 580 -> 280 ms.
 MULTI_SAMPLES = 0
@@ -87,6 +100,8 @@ class Viewport(QWidget):
         self.setObjectName("viewport")
         self._closed = False
         self._entries: dict[object, dict] = {}
+        self._meshes: dict[object, dict] = {}
+        self._fly_steps: list[tuple[np.ndarray, np.ndarray]] = []
         self._point_size = 2.0
         self._bar_key: object | None = None
         self._has_shown = False
@@ -128,6 +143,9 @@ class Viewport(QWidget):
         self._render_timer.setSingleShot(True)
         self._render_timer.setInterval(0)
         self._render_timer.timeout.connect(self.render_now)
+        self._fly_timer = QTimer(self)
+        self._fly_timer.setInterval(max(FLY_DURATION_MS // FLY_STEPS, 1))
+        self._fly_timer.timeout.connect(self._fly_step)
         self._style_scene()
 
     def _style_scene(self) -> None:
@@ -258,8 +276,14 @@ class Viewport(QWidget):
         self.show_cloud(key, points, rgb=class_rgb(labels, colours), **kwargs)
 
     def remove(self, key) -> None:
+        """Take cloud or mesh ``key`` out of the view (nothing happens for an unknown key)."""
         if key in self._entries:
             self._remove_actor(key)
+            self.request_render()
+        if key in self._meshes:
+            entry = self._meshes.pop(key)
+            with contextlib.suppress(Exception):
+                self.plotter.remove_actor(entry["actor"], render=False)
             self.request_render()
 
     def _remove_actor(self, key) -> None:
@@ -388,6 +412,152 @@ class Viewport(QWidget):
         self._camera().Zoom(float(factor))
         self.request_render()
 
+    def camera_focal_point(self) -> np.ndarray:
+        """Where the camera looks, in the scene's local coordinates; a flight's end once it lands."""
+        if self._fly_steps:
+            return self._fly_steps[-1][0].copy()
+        return np.array(self._camera().GetFocalPoint(), dtype=np.float64)
+
+    def camera_distance(self) -> float:
+        if self._fly_steps:
+            focal, position = self._fly_steps[-1]
+            return float(np.linalg.norm(position - focal))
+        return float(self._camera().GetDistance())
+
+    def fly_to(self, centre, radius: float, *, duration_ms: int | None = None) -> None:
+        """Move the camera to look at ``centre`` so a sphere of ``radius`` fills the view.
+
+        The view direction is kept; the move is animated over ``duration_ms``
+        (:data:`FLY_DURATION_MS`; 0 jumps).
+        """
+        if self._closed:
+            return
+        centre = np.asarray(centre, dtype=np.float64).reshape(3)
+        radius = float(radius) if np.isfinite(radius) and radius > 0 else 1.0
+        camera = self._camera()
+        focal = np.array(camera.GetFocalPoint(), dtype=np.float64)
+        position = np.array(camera.GetPosition(), dtype=np.float64)
+        direction = position - focal
+        length = float(np.linalg.norm(direction))
+        direction = direction / length if length > 1e-12 else np.array([1.0, -1.0, 0.8]) / 1.6
+        half_angle = np.radians(max(camera.GetViewAngle(), 1.0) / 2.0)
+        # Distance at which the sphere just fits the view angle, with a margin.
+        distance = 1.6 * radius / np.sin(half_angle)
+        target_position = centre + direction * distance
+        duration = FLY_DURATION_MS if duration_ms is None else int(duration_ms)
+        self._fly_timer.stop()
+        if duration <= 0:
+            self._fly_steps = [(centre, target_position)]
+            self._fly_step()
+            return
+        steps = []
+        for i in range(1, FLY_STEPS + 1):
+            t = i / FLY_STEPS
+            t = t * t * (3.0 - 2.0 * t)  # smoothstep: ease in and out
+            steps.append(
+                (focal + (centre - focal) * t, position + (target_position - position) * t)
+            )
+        self._fly_steps = steps
+        self._fly_timer.setInterval(max(duration // FLY_STEPS, 1))
+        self._fly_timer.start()
+
+    def _fly_step(self) -> None:
+        if self._closed or not self._fly_steps:
+            self._fly_timer.stop()
+            return
+        focal, position = self._fly_steps.pop(0)
+        camera = self._camera()
+        camera.SetFocalPoint(*focal)
+        camera.SetPosition(*position)
+        camera.OrthogonalizeViewUp()
+        self.plotter.renderer.reset_camera_clipping_range()
+        if not self._fly_steps:
+            self._fly_timer.stop()
+        self.request_render()
+
+    def is_flying(self) -> bool:
+        return bool(self._fly_steps)
+
+    # design models and highlights -------------------------------------------------
+    def show_mesh(
+        self,
+        key,
+        vertices: np.ndarray,
+        triangles: np.ndarray,
+        *,
+        opacity: float = 0.35,
+        colour: str | tuple[int, int, int] = "#b8c4d6",
+        visible: bool = True,
+    ) -> None:
+        """Show (or replace) triangle mesh ``key`` (local coordinates), translucent by default."""
+        if self._closed:
+            return
+        import pyvista
+
+        vertices = np.ascontiguousarray(vertices, dtype=np.float32)
+        triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        faces = np.hstack([np.full((len(triangles), 1), 3, dtype=np.int64), triangles]).ravel()
+        self.remove(key)
+        mesh = pyvista.PolyData(vertices, faces)
+        if isinstance(colour, tuple):
+            colour = "#{:02x}{:02x}{:02x}".format(*colour)
+        actor = self.plotter.add_mesh(
+            mesh,
+            color=colour,
+            opacity=float(min(max(opacity, 0.0), 1.0)),
+            show_edges=False,
+            lighting=True,
+            smooth_shading=False,
+            reset_camera=False,
+            pickable=False,
+            render=False,
+        )
+        actor.SetVisibility(bool(visible))
+        self._meshes[key] = {
+            "actor": actor,
+            "n_triangles": len(triangles),
+            "visible": bool(visible),
+            "opacity": float(opacity),
+        }
+        self.request_render()
+
+    def has_mesh(self, key) -> bool:
+        return key in self._meshes
+
+    def mesh_visible(self, key) -> bool:
+        entry = self._meshes.get(key)
+        return bool(entry and entry["visible"])
+
+    def mesh_opacity(self, key) -> float | None:
+        entry = self._meshes.get(key)
+        return None if entry is None else entry["opacity"]
+
+    def set_mesh_visible(self, key, visible: bool) -> None:
+        entry = self._meshes.get(key)
+        if entry is None or entry["visible"] == bool(visible):
+            return
+        entry["visible"] = bool(visible)
+        entry["actor"].SetVisibility(bool(visible))
+        self.request_render()
+
+    def highlight(self, points: np.ndarray | None, *, point_size: float | None = None) -> None:
+        """Draw ``points`` (a subset of a cloud) on top in a signal colour; None clears it."""
+        if points is None or not len(points):
+            self.remove(HIGHLIGHT_KEY)
+            return
+        points = np.asarray(points, dtype=np.float64)
+        rgb = np.tile(np.array(HIGHLIGHT_COLOUR, dtype=np.uint8), (len(points), 1))
+        self.show_cloud(
+            HIGHLIGHT_KEY,
+            points,
+            rgb=rgb,
+            point_size=point_size or max(self._point_size + 3.0, 5.0),
+            reset_camera=False,
+        )
+
+    def highlighted_count(self) -> int:
+        return self.n_points_shown(HIGHLIGHT_KEY)
+
     # rendering --------------------------------------------------------------------
     def request_render(self) -> None:
         """Render soon (coalesced): many changes in one event-loop turn render once."""
@@ -450,6 +620,54 @@ class Viewport(QWidget):
         self.rendered.emit()
         return image
 
+    def screenshot_png(self) -> bytes:
+        """The current view as PNG bytes."""
+        from PySide6.QtCore import QBuffer, QByteArray, QIODevice
+
+        image = self.screenshot()
+        height, width = image.shape[:2]
+        qimage = QImage(image.data, width, height, 3 * width, QImage.Format.Format_RGB888)
+        data = QByteArray()
+        buffer = QBuffer(data)
+        buffer.open(QIODevice.OpenModeFlag.WriteOnly)
+        qimage.save(buffer, "PNG")
+        buffer.close()
+        return bytes(data.data())
+
+    def view_screenshots(self, views=("iso", "top", "front")) -> list[bytes]:
+        """PNG bytes of the scene seen from each named view (:data:`VIEW_DIRECTIONS`).
+
+        The camera is put back where it was afterwards.
+        """
+        if self._closed:
+            raise RuntimeError("The viewport is closed.")
+        self._fly_timer.stop()
+        self._fly_steps = []
+        camera = self._camera()
+        saved = (camera.GetPosition(), camera.GetFocalPoint(), camera.GetViewUp())
+        renderer = self.plotter.renderer
+        images = []
+        try:
+            for view in views:
+                direction, up = VIEW_DIRECTIONS[view]
+                renderer.reset_camera(render=False)
+                focal = np.array(camera.GetFocalPoint())
+                distance = camera.GetDistance()
+                unit = np.asarray(direction, dtype=np.float64)
+                unit = unit / np.linalg.norm(unit)
+                camera.SetPosition(*(focal + unit * distance))
+                camera.SetViewUp(*up)
+                # No extra zoom (unlike reset_camera): a report's view shows the whole scene.
+                renderer.reset_camera(render=False)
+                images.append(self.screenshot_png())
+        finally:
+            camera.SetPosition(*saved[0])
+            camera.SetFocalPoint(*saved[1])
+            camera.SetViewUp(*saved[2])
+            renderer.reset_camera_clipping_range()
+            self.request_render()
+        return images
+
     # life cycle -------------------------------------------------------------------
     def close(self) -> bool:  # type: ignore[override]
         """Release the plotter and its GL resources; safe to call twice."""
@@ -457,7 +675,10 @@ class Viewport(QWidget):
             return True
         self._closed = True
         self._render_timer.stop()
+        self._fly_timer.stop()
+        self._fly_steps = []
         self._entries.clear()
+        self._meshes.clear()
         with contextlib.suppress(Exception):
             self.plotter.close()
         if self._interactor is not None:
