@@ -7,6 +7,7 @@ loading, computing and exporting are requests the main window hands to the contr
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -154,6 +155,28 @@ class DistanceHistogram(QWidget):
         painter.end()
 
 
+_PREFERRED_MAPS = (
+    "viridis",
+    "cividis",
+    "plasma",
+    "inferno",
+    "magma",
+    "turbo",
+    "RdYlGn_r",
+    "coolwarm",
+)
+
+
+def colour_map_names() -> list[str]:
+    """Colour-map names offered: perceptual favourites first, then every registered map."""
+    from matplotlib import colormaps
+
+    with contextlib.suppress(ImportError):
+        import colorcet  # noqa: F401 - registers its maps with matplotlib when installed
+    names = sorted(colormaps, key=str.lower)
+    return [*_PREFERRED_MAPS, *(n for n in names if n not in _PREFERRED_MAPS)]
+
+
 class RiskPanel(QWidget):
     """Edits the ``risk`` parameters and shows the risk map of the session.
 
@@ -236,11 +259,22 @@ class RiskPanel(QWidget):
             "Colour the result by green/amber/red bands or by the distance with a colour bar."
         )
         self.combo_risk_colouring.currentIndexChanged.connect(self._on_colouring_edited)
+        # Any matplotlib colour map (colorcet's register themselves there when installed);
+        # a few perceptual ones first, the rest by name.
+        self.combo_cmap = QComboBox(objectName="combo_risk_cmap")
+        self.combo_cmap.setEditable(True)
+        self.combo_cmap.setInsertPolicy(QComboBox.InsertPolicy.NoInsert)
+        self.combo_cmap.addItems(colour_map_names())
+        self.combo_cmap.setToolTip(
+            "Colour map of the continuous distance view: any matplotlib (or colorcet) name."
+        )
+        self.combo_cmap.currentTextChanged.connect(self._on_cmap_edited)
         thresholds_box = QGroupBox("Safety thresholds")
         thresholds = QFormLayout(thresholds_box)
         thresholds.addRow("Caution", self.caution)
         thresholds.addRow("Danger", self.danger)
         thresholds.addRow("Colour by", self.combo_risk_colouring)
+        thresholds.addRow("Colour map", self.combo_cmap)
         thresholds.addRow(self.check_signed)
 
         self.button_compute_risk = QPushButton("Compute", objectName="button_compute_risk")
@@ -371,6 +405,13 @@ class RiskPanel(QWidget):
     def _on_parameters_changed(self, section: str) -> None:
         if section == SECTION:
             self._sync_from_state()
+
+    def _on_cmap_edited(self, name: str) -> None:
+        # Typed names are taken only once they are a colour map, so typing never breaks the view.
+        from matplotlib import colormaps
+
+        if name in colormaps:
+            self.state.set_parameters(SECTION, cmap=name)
 
     def _on_colouring_changed(self, layer_id: int) -> None:
         result = self.result()
@@ -510,6 +551,8 @@ class RiskPanel(QWidget):
             self.check_show_model.setChecked(bool(params.get("show_model", True)))
         with QSignalBlocker(self.check_signed):
             self.check_signed.setChecked(bool(params.get("signed", False)))
+        with QSignalBlocker(self.combo_cmap):
+            self.combo_cmap.setCurrentText(str(params.get("cmap", "viridis")))
         self._update_inputs()
         self._on_result_changed()
         self._update_bands()

@@ -365,3 +365,19 @@ def test_a_cloud_with_distances_is_coloured_by_risk_bands(site):
     restored = SessionState()
     restored.load_parameters(state.to_project_state()["parameters"])
     assert restored.risk_thresholds() == (0.2, 0.9)
+
+
+def test_choosing_a_colour_map_recolours_the_continuous_view(computed):
+    win = computed
+    panel = win.risk_panel
+    panel.combo_risk_colouring.setCurrentIndex(panel.combo_risk_colouring.findData(DISTANCE_MODE))
+    win.viewport.render_now()
+    viridis = win.viewport.screenshot()
+    panel.combo_cmap.setCurrentText("not a colour map")  # typing: ignored until it is one
+    assert win.state.parameters("risk")["cmap"] == "viridis"
+    panel.combo_cmap.setCurrentText("inferno")
+    assert win.state.parameters("risk")["cmap"] == "inferno"
+    win.viewport.render_now()
+    inferno = win.viewport.screenshot()
+    changed = np.abs(inferno.astype(int) - viridis.astype(int)).max(axis=2) > 30
+    assert changed.mean() > 0.05  # the scan (most of the view) is drawn in other colours
