@@ -28,7 +28,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -178,9 +177,7 @@ def run_child(code: str) -> dict:
 
 
 def main() -> None:
-    from bench_load import make_building_scan  # this folder is on sys.path when run as a script
-
-    from processing.io import write_scan
+    from bench_load import write_building_laz  # this folder is on sys.path when run as a script
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=10_000_000)
@@ -188,16 +185,8 @@ def main() -> None:
     args = parser.parse_args()
 
     folder = Path(tempfile.mkdtemp(prefix="buildscan_bench_gui_"))
-    path = folder / f"building_{args.points}.laz"
     try:
-        start = time.perf_counter()
-        cloud = make_building_scan(args.points)
-        write_scan(cloud, path)
-        del cloud
-        print(
-            f"generated {args.points:,} points -> {path.name} ({path.stat().st_size / 1e6:.1f} MB) "
-            f"in {time.perf_counter() - start:.1f} s"
-        )
+        path = write_building_laz(args.points, folder)
         values = {
             "repo": str(REPO),
             "path": str(path),

@@ -143,6 +143,20 @@ def measure(body: str, path: Path) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
+def write_building_laz(points: int, folder: Path) -> Path:
+    """Generate the benchmark scan and write it as LAZ in ``folder``; prints the cost."""
+    path = folder / f"building_{points}.laz"
+    start = time.perf_counter()
+    cloud = make_building_scan(points)
+    write_scan(cloud, path)
+    del cloud
+    print(
+        f"generated {points:,} points -> {path} "
+        f"({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
+    )
+    return path
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--points", type=int, default=10_000_000)
@@ -151,16 +165,8 @@ def main() -> None:
     args = parser.parse_args()
 
     folder = Path(tempfile.mkdtemp(prefix="buildscan_bench_"))
-    path = folder / f"building_{args.points}.laz"
     try:
-        start = time.perf_counter()
-        cloud = make_building_scan(args.points)
-        write_scan(cloud, path)
-        del cloud
-        print(
-            f"generated {args.points:,} points -> {path} "
-            f"({path.stat().st_size / 1e6:.1f} MB) in {time.perf_counter() - start:.1f} s"
-        )
+        path = write_building_laz(args.points, folder)
         results: dict[str, list[dict]] = {"read_scan": [], "laspy": []}
         for _ in range(args.repeat):
             results["laspy"].append(measure(_PEER, path))
