@@ -75,6 +75,7 @@ class Controller(QObject):
     preview_cleared = Signal()
     recent_files_changed = Signal(list)
     project_folder_changed = Signal(str)
+    project_opened = Signal(str)  # folder; the session was replaced
     file_opened = Signal(int)  # layer id
     segmentation_finished = Signal(int)  # result layer id
     design_model_loaded = Signal()
@@ -319,6 +320,7 @@ class Controller(QObject):
             self.state.restore_project(project.layers, dict(project.state or {}))
             self.project_folder = f
             self.project_folder_changed.emit(str(f))
+            self.project_opened.emit(str(f))
             self.status_message.emit(
                 f"Opened project {f.name}: {len(project.layers)} layers.", 5000
             )

@@ -403,6 +403,8 @@ class MainWindow(QMainWindow):
         c.preview_cleared.connect(self._on_preview_cleared)
         c.recent_files_changed.connect(self._rebuild_recent_menu)
         c.project_folder_changed.connect(self._on_project_folder_changed)
+        # A reopened project replaces every layer at once: frame them all.
+        c.project_opened.connect(lambda _folder: self.viewport.reset_camera())
         self.layers_panel.remove_requested.connect(c.remove_layer)
         self.preprocess_panel.run_requested.connect(c.run_preprocess)
         self.ransac_panel.suggest_requested.connect(c.suggest_thresholds)

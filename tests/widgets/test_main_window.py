@@ -277,6 +277,11 @@ def test_saving_and_reopening_a_project_restores_layers_and_colours(
         other.state.current_layer.cloud.fields[BUILDING_CLASS_FIELD],
         window.state.current_layer.cloud.fields[BUILDING_CLASS_FIELD],
     )
+    # The reopened scene is framed and drawn: the edited wall colour is on screen.
+    other.viewport.render_now()
+    image = other.viewport.screenshot().astype(int)
+    wall = (np.abs(image - np.array([10, 200, 30])).max(axis=2) <= 12).sum()
+    assert wall > 200
     other.close()
 
 
