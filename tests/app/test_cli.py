@@ -327,7 +327,7 @@ def test_unexpected_error_exits_1_and_suggests_debug(small_scan, monkeypatch, ca
     def broken(args):
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(cli, "_run_info", broken)
+    monkeypatch.setattr(cli, "run_info", broken)
     assert cli.main(["info", str(small_scan)]) == 1
     err = capsys.readouterr().err
     assert err.strip().splitlines() == [

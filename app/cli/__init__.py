@@ -1,0 +1,349 @@
+"""BuildScan's command line: open the GUI, or run one processing step headless.
+
+``buildscan`` (or ``python main.py``) with no arguments opens the window;
+with file names it opens the window on those files. The subcommands run the
+processing core without importing Qt or pyvista, so they start fast and work
+on a server::
+
+    buildscan info scan.laz
+    buildscan preprocess scan.laz --voxel 0.01 --sor 20,2 --smooth 0.02 --out clean.laz
+    buildscan planes clean.laz --distance 0.05 --heights 0.5,3.0 --out classes.laz
+    buildscan compare classes.laz --pred classification --truth truth
+
+Each subcommand takes ``--json`` to print exactly one JSON object on stdout
+(figures, timings in seconds, output paths); otherwise it prints a short
+summary. Expected problems (unreadable file, bad parameter, unknown field)
+exit with status 2 and one line on stderr; unexpected ones exit with 1 and
+suggest ``--debug`` for the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+from app.cli.arguments import (
+    OneLineParser,
+    UsageError,
+    code_list,
+    height_list,
+    non_negative_float,
+    origin,
+    positive_float,
+    positive_int,
+    probability,
+    sor_pair,
+    threshold_pair,
+)
+from app.cli.constants import COMMANDS, EXIT_OK, EXIT_UNEXPECTED, EXIT_USAGE, PROG
+from app.cli.distance_command import run_distance, summarise_distance
+from app.cli.output import emit_result
+from app.cli.planes_command import run_planes, summarise_planes
+from app.cli.scan_commands import (
+    run_compare,
+    run_generate,
+    run_info,
+    run_preprocess,
+    summarise_compare,
+    summarise_generate,
+    summarise_info,
+    summarise_preprocess,
+)
+from processing.units import UNITS_PER_METRE
+
+__all__ = ["COMMANDS", "build_parser", "main"]
+
+
+# --- parser ----------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the subcommands (the GUI form is handled before it)."""
+    parser = OneLineParser(
+        prog=PROG,
+        usage="%(prog)s [FILE ...]\n       %(prog)s [--debug] COMMAND [options]",
+        description="BuildScan: point-cloud workbench for buildings. Without a command, "
+        "opens the window (on the FILEs given).",
+        epilog="Run 'buildscan COMMAND --help' for a command's options.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of unexpected errors")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    common.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
+    commands = parser.add_subparsers(
+        dest="command", metavar="COMMAND", parser_class=OneLineParser, prog=PROG
+    )
+
+    info = commands.add_parser(
+        "info", parents=[common], help="points, bounds, fields and classes of a scan"
+    )
+    info.add_argument("file", metavar="FILE")
+    info.set_defaults(run=run_info, summary=summarise_info)
+
+    pre = commands.add_parser(
+        "preprocess",
+        parents=[common],
+        help="voxel downsampling -> outlier removal -> Gaussian smoothing",
+        description="Runs the steps given, in the order voxel -> SOR -> smooth (PAPERS.md §1).",
+    )
+    pre.add_argument("file", metavar="FILE")
+    pre.add_argument("--voxel", type=positive_float, metavar="V", help="voxel edge (scene units)")
+    pre.add_argument(
+        "--sor",
+        type=sor_pair,
+        metavar="K,ALPHA",
+        help="statistical outlier removal: K neighbours, ALPHA standard deviations (e.g. 20,2)",
+    )
+    pre.add_argument(
+        "--smooth", type=positive_float, metavar="SIGMA", help="Gaussian smoothing sigma"
+    )
+    pre.add_argument("--out", required=True, metavar="OUT", help="output scan file")
+    pre.set_defaults(run=run_preprocess, summary=summarise_preprocess)
+
+    planes = commands.add_parser(
+        "planes",
+        parents=[common],
+        help="RANSAC planes and height bands: building classes",
+        description="Segments the building into planes and height bands (PAPERS.md §1) and "
+        "writes the classes as field 'building_class' (LAS/LAZ: classification) and "
+        "'plane_id'. Omitted --distance/--heights are suggested from the data.",
+    )
+    planes.add_argument("file", metavar="FILE")
+    planes.add_argument(
+        "--distance",
+        type=positive_float,
+        metavar="D",
+        help="RANSAC distance threshold (scene units; default: suggested from the data)",
+    )
+    planes.add_argument(
+        "--heights",
+        type=height_list,
+        metavar="H1,H2,...",
+        help="height thresholds above the ground plane ('none' for no bands)",
+    )
+    planes.add_argument(
+        "--min-inliers",
+        type=positive_int,
+        metavar="M",
+        help="smallest plane (default 50, PAPERS.md §1)",
+    )
+    planes.add_argument(
+        "--max-planes", type=positive_int, metavar="N", help="most planes extracted (default 30)"
+    )
+    planes.add_argument(
+        "--confidence",
+        type=probability,
+        metavar="P",
+        help="RANSAC confidence (default 0.95, PAPERS.md §1)",
+    )
+    planes.add_argument(
+        "--max-iterations",
+        type=positive_int,
+        metavar="K",
+        help="most RANSAC trials per plane (default 1000, PAPERS.md §1)",
+    )
+    planes.add_argument(
+        "--min-width",
+        type=non_negative_float,
+        metavar="W",
+        help="ignore plane parts narrower than W (scene units; default 0.5 m in --units, 0 = classic RANSAC)",
+    )
+    planes.add_argument(
+        "--ground",
+        choices=("plane", "terrain"),
+        default="plane",
+        help="heights above the floor plane (buildings, TLS; default) or above a terrain "
+        "surface (airborne or sloping sites)",
+    )
+    planes.add_argument(
+        "--units",
+        choices=tuple(UNITS_PER_METRE),
+        default="m",
+        help="scene units, for the metre-based defaults (default m; us-ft for US survey feet)",
+    )
+    planes.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    planes.add_argument(
+        "--suggest", action="store_true", help="report thresholds suggested from the data"
+    )
+    planes.add_argument("--out", required=True, metavar="OUT", help="output scan file")
+    planes.set_defaults(run=run_planes, summary=summarise_planes)
+
+    compare = commands.add_parser(
+        "compare",
+        parents=[common],
+        help="accuracy of a label field against a ground-truth field",
+    )
+    compare.add_argument("file", metavar="FILE")
+    compare.add_argument("--pred", required=True, metavar="FIELD", help="predicted label field")
+    compare.add_argument("--truth", required=True, metavar="FIELD", help="ground-truth field")
+    compare.add_argument(
+        "--ignore",
+        type=code_list,
+        default=(),
+        metavar="CODES",
+        help="codes to leave out, e.g. 0,7",
+    )
+    compare.set_defaults(run=run_compare, summary=summarise_compare)
+
+    generate = commands.add_parser(
+        "generate",
+        parents=[common],
+        help="write a synthetic building scan with ground-truth classes",
+        description="Samples a heritage temple or a hall like a terrestrial scan (noise, "
+        "outliers, colours) and writes it with the true class of every point in field 'truth'.",
+    )
+    generate.add_argument(
+        "--kind",
+        choices=("temple", "hall", "site"),
+        default="temple",
+        help="a heritage temple, a hall, or a construction site with its design model",
+    )
+    generate.add_argument(
+        "--model",
+        metavar="OBJ",
+        help="site only: where to write the design model (default OUT_design.obj)",
+    )
+    generate.add_argument(
+        "--displaced",
+        type=non_negative_float,
+        default=2.0,
+        metavar="M",
+        help="site only: how far the material stack stands from its designed place (m)",
+    )
+    generate.add_argument("--points", type=positive_int, default=200_000, metavar="N")
+    generate.add_argument(
+        "--noise", type=non_negative_float, default=0.005, metavar="SIGMA", help="metres"
+    )
+    generate.add_argument(
+        "--outliers", type=probability, default=0.01, metavar="F", help="share of outliers"
+    )
+    generate.add_argument(
+        "--origin", type=origin, metavar="X,Y,Z", help="place it at survey coordinates"
+    )
+    generate.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="random seed (default 0)"
+    )
+    generate.add_argument("--out", required=True, metavar="OUT", help="output scan file")
+    generate.set_defaults(run=run_generate, summary=summarise_generate)
+
+    distance = commands.add_parser(
+        "distance",
+        parents=[common],
+        help="distance of a scan to its design model: safety bands and risk objects",
+        description="Measures every scan point's distance to the design model (a mesh, an IFC "
+        "file or a reference scan; PAPERS.md §3), counts the safe/caution/danger bands and "
+        "lists the objects standing off the design, highest risk first.",
+    )
+    distance.add_argument("scan", metavar="SCAN")
+    distance.add_argument("model", metavar="MODEL", help="mesh (obj, stl, ply, gltf), IFC or scan")
+    distance.add_argument(
+        "--signed", action="store_true", help="signed distances (positive outside the model)"
+    )
+    distance.add_argument(
+        "--max-distance",
+        type=positive_float,
+        metavar="M",
+        help="search radius against a reference scan (points beyond get inf)",
+    )
+    distance.add_argument(
+        "--thresholds",
+        type=threshold_pair,
+        default=(0.1, 0.5),
+        metavar="CAUTION,DANGER",
+        help="band limits in scene units (default 0.1,0.5)",
+    )
+    distance.add_argument(
+        "--labels", metavar="FIELD", help="label field giving each object its class"
+    )
+    distance.add_argument(
+        "--out", metavar="OUT", help="scan file with fields 'distance' and 'risk_band'"
+    )
+    distance.add_argument("--objects", metavar="CSV", help="object table as CSV")
+    distance.add_argument("--report", metavar="HTML", help="self-contained HTML report")
+    distance.set_defaults(run=run_distance, summary=summarise_distance)
+    return parser
+
+
+# --- entry point -------------------------------------------------------------------------------
+def _fail(message: str, code: int) -> int:
+    # One line, whatever the message holds.
+    sys.stderr.write(f"{PROG}: error: {' '.join(str(message).split())}\n")
+    return code
+
+
+def _wants_gui(argv: Sequence[str]) -> bool:
+    return not argv or (argv[0] not in COMMANDS and not argv[0].startswith("-"))
+
+
+def _open_gui(paths: list[str], debug: bool) -> int:
+    unknown = [p for p in paths[:1] if not Path(p).exists() and not Path(p).suffix]
+    if unknown:
+        return _fail(
+            f"unknown command or missing file '{unknown[0]}' (commands: {', '.join(COMMANDS)})",
+            EXIT_USAGE,
+        )
+    try:
+        from app.gui import run_gui
+    except ImportError as error:
+        if debug:
+            traceback.print_exc()
+        return _fail(f"cannot start the window: {error}", EXIT_UNEXPECTED)
+    try:
+        return int(run_gui(paths) or 0)
+    except Exception as error:  # noqa: BLE001 - same one-line contract as the commands
+        if debug:
+            traceback.print_exc()
+        return _fail(
+            f"unexpected {type(error).__name__} in the window: {error} "
+            "(run with --debug for the traceback)",
+            EXIT_UNEXPECTED,
+        )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run BuildScan with command-line arguments ``argv`` (default: ``sys.argv[1:]``).
+
+    Returns the exit status: 0 success, 1 unexpected error, 2 usage or input error.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    without_debug = [arg for arg in argv if arg != "--debug"]
+    if _wants_gui(without_debug):
+        return _open_gui(without_debug, debug)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:
+        return int(exit_.code or 0)
+    if args.command is None:
+        parser.print_help()
+        return EXIT_OK
+
+    from processing.errors import BuildScanError
+
+    try:
+        result = args.run(args)
+        emit_result(args, result, args.summary)
+        return EXIT_OK
+    except (BuildScanError, UsageError) as error:
+        if args.debug:
+            traceback.print_exc()
+        return _fail(str(error), EXIT_USAGE)
+    except OSError as error:
+        # The readers and writers wrap what they expect; this is the file system saying no.
+        if args.debug:
+            traceback.print_exc()
+        where = f"{error.filename}: " if error.filename else ""
+        return _fail(f"{where}{error.strerror or error}", EXIT_USAGE)
+    except KeyboardInterrupt:
+        return _fail("interrupted.", 130)
+    except Exception as error:  # noqa: BLE001 - the last line of defence of a command-line tool
+        if args.debug:
+            traceback.print_exc()
+        return _fail(
+            f"unexpected {type(error).__name__}: {error} (run with --debug for the traceback)",
+            EXIT_UNEXPECTED,
+        )

@@ -1,0 +1,8 @@
+"""Names and exit codes of the command line."""
+
+PROG = "buildscan"
+COMMANDS = ("info", "preprocess", "planes", "compare", "generate", "distance")
+
+EXIT_OK = 0
+EXIT_UNEXPECTED = 1
+EXIT_USAGE = 2

@@ -1,0 +1,168 @@
+"""The planes command: RANSAC planes and height bands into building classes."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.cli.output import format_number
+from app.cli.steps import check_output, read_input
+from processing.units import UNITS_PER_METRE
+
+
+def run_planes(args: argparse.Namespace) -> dict[str, Any]:
+    from processing.building import BuildingParams, segment_building
+    from processing.io import write_scan
+    from processing.ransac import PlaneParams
+
+    plane_kwargs = {
+        key: value
+        for key, value in {
+            "confidence": args.confidence,
+            "max_iterations": args.max_iterations,
+            "min_inliers": args.min_inliers,
+            "max_planes": args.max_planes,
+        }.items()
+        if value is not None
+    }
+    units_per_metre = UNITS_PER_METRE[args.units]
+    building_kwargs: dict[str, Any] = {"ground_model": args.ground}
+    # The sliver guard is a length in metres (PAPERS.md gives none; 0.5 m keeps
+    # columns whole); in other scene units it scales with them.
+    building_kwargs["min_plane_width"] = (
+        args.min_width if args.min_width is not None else 0.5 * units_per_metre
+    )
+    # Fail on bad parameters before the (possibly long) read.
+    PlaneParams(
+        **({"distance_threshold": args.distance} if args.distance is not None else {}),
+        **plane_kwargs,
+    )
+    BuildingParams(height_thresholds=args.heights or (), **building_kwargs)
+
+    check_output(args.out)
+    total_start = time.perf_counter()
+    start = time.perf_counter()
+    cloud = read_input(args.file)
+    read_seconds = time.perf_counter() - start
+
+    distance, heights = args.distance, args.heights
+    suggested = None
+    suggest_seconds = 0.0
+    if args.suggest or distance is None or heights is None:
+        from processing.thresholds import suggest_thresholds
+
+        start = time.perf_counter()
+        suggestion = suggest_thresholds(
+            cloud.points, rng=args.seed, units_per_metre=units_per_metre, ground_model=args.ground
+        )
+        suggest_seconds = time.perf_counter() - start
+        suggested = {
+            "distance_threshold": float(suggestion.distance_threshold),
+            "height_thresholds": [float(h) for h in suggestion.height_thresholds],
+            "noise_level": float(suggestion.noise_level),
+        }
+        # Values the user gave win; the suggestion fills the rest.
+        if distance is None:
+            distance = float(suggestion.distance_threshold)
+        if heights is None:
+            heights = tuple(float(h) for h in suggestion.height_thresholds)
+
+    params = BuildingParams(
+        planes=PlaneParams(distance_threshold=distance, **plane_kwargs),
+        height_thresholds=tuple(heights),
+        **building_kwargs,
+    )
+    start = time.perf_counter()
+    segmentation = segment_building(cloud.points, params, rng=args.seed)
+    segment_seconds = time.perf_counter() - start
+
+    labels = np.asarray(segmentation.labels)
+    plane_id = np.asarray(segmentation.planes.plane_id)
+    class_names = {int(c): str(n) for c, n in segmentation.class_names.items()}
+    labelled = cloud.with_field("building_class", labels, class_names=class_names).with_field(
+        "plane_id", plane_id
+    )
+    start = time.perf_counter()
+    out = write_scan(labelled, Path(args.out), label_field="building_class")
+    write_seconds = time.perf_counter() - start
+
+    shift = cloud.shift
+    planes = []
+    kinds = tuple(segmentation.plane_kind)
+    on_plane = plane_id >= 0
+    n_planes = len(segmentation.planes.planes)
+    members = np.maximum(np.bincount(plane_id[on_plane], minlength=n_planes), 1)
+    centroids = (
+        np.column_stack(
+            [
+                np.bincount(
+                    plane_id[on_plane], weights=cloud.points[on_plane, axis], minlength=n_planes
+                )
+                for axis in range(3)
+            ]
+        ).reshape(n_planes, 3)
+        / members[:, None]
+        + shift
+    )
+    for index, plane in enumerate(segmentation.planes.planes):
+        normal = np.asarray(plane.normal, dtype=np.float64)
+        # n·x_local + d_local = 0 with x_local = x_global - shift.
+        offset = float(plane.offset) - float(normal @ shift)
+        planes.append(
+            {
+                "normal": normal,
+                "offset": offset,
+                "offset_local": float(plane.offset),
+                "centroid": centroids[index],
+                "inliers": int(plane.inlier_count),
+                "rmse": float(plane.rmse),
+                "kind": kinds[index] if index < len(kinds) else None,
+            }
+        )
+    codes, counts = np.unique(labels, return_counts=True)
+    classes = {
+        class_names.get(int(c), str(int(c))): int(n) for c, n in zip(codes, counts, strict=True)
+    }
+    return {
+        "file": str(Path(args.file)),
+        "points": len(cloud),
+        "distance": distance,
+        "ground": args.ground,
+        "units": args.units,
+        "heights": list(heights),
+        "distance_source": "given" if args.distance is not None else "suggested",
+        "heights_source": "given" if args.heights is not None else "suggested",
+        "suggested": suggested,
+        "planes": planes,
+        "classes": classes,
+        "read_seconds": read_seconds,
+        "suggest_seconds": suggest_seconds,
+        "segment_seconds": segment_seconds,
+        "write_seconds": write_seconds,
+        "seconds": time.perf_counter() - total_start,
+        "out": str(out),
+    }
+
+
+def summarise_planes(result: dict[str, Any]) -> str:
+    heights = ", ".join(format_number(h) for h in result["heights"]) or "none"
+    lines = [
+        f"{result['file']}: {result['points']:,} points",
+        f"distance threshold {format_number(result['distance'])} ({result['distance_source']}), "
+        f"height thresholds {heights} ({result['heights_source']})",
+        f"{len(result['planes'])} planes:",
+    ]
+    for index, plane in enumerate(result["planes"]):
+        normal = ", ".join(f"{v:+.3f}" for v in plane["normal"])
+        centre = ", ".join(f"{v:.3f}" for v in plane["centroid"])
+        lines.append(
+            f"  {index:>3}: normal ({normal}) through ({centre})  "
+            f"{plane['inliers']:,} inliers, rmse {format_number(plane['rmse'])}"
+        )
+    lines.append("classes: " + ", ".join(f"{k}: {v:,}" for k, v in result["classes"].items()))
+    lines.append(f"wrote {result['out']} ({result['seconds']:.2f} s)")
+    return "\n".join(lines)

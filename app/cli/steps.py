@@ -1,0 +1,65 @@
+"""Steps the commands share: reading the input, checking outputs and fields."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from app.cli.arguments import UsageError
+
+
+def read_input(path: str):
+    from processing.io import read_scan
+
+    return read_scan(Path(path))
+
+
+def check_output(path: str) -> None:
+    """Refuse an output format we cannot write before any (long) processing."""
+    from processing.errors import ScanWriteError
+    from processing.io import WRITE_EXTENSIONS
+
+    target = Path(path)
+    if target.suffix.lower() not in WRITE_EXTENSIONS:
+        raise ScanWriteError(
+            target,
+            f"cannot write '{target.suffix or '(no extension)'}' files; "
+            f"choose one of {', '.join(WRITE_EXTENSIONS)}.",
+        )
+    if not target.parent.is_dir():
+        raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
+
+
+def format_of(path: str | Path) -> str:
+    suffixes = [s.lower().lstrip(".") for s in Path(path).suffixes]
+    return suffixes[-1] if suffixes else ""
+
+
+def field_values(cloud, name: str, path: str) -> np.ndarray:
+    if name not in cloud.fields:
+        available = ", ".join(sorted(cloud.fields)) or "none"
+        raise UsageError(f"{path} has no field '{name}' (its fields: {available}).")
+    return np.asarray(cloud.fields[name])
+
+
+def label_field_of(cloud) -> str | None:
+    from processing.cloud import CLASSIFICATION
+
+    if CLASSIFICATION in cloud.fields and cloud.fields[CLASSIFICATION].ndim == 1:
+        return CLASSIFICATION
+    labels = cloud.label_field_names()
+    return labels[0] if labels else None
+
+
+def class_histogram(values: np.ndarray) -> dict[str, int]:
+    codes, counts = np.unique(np.asarray(values), return_counts=True)
+    return {str(int(c)): int(n) for c, n in zip(codes, counts, strict=True)}
+
+
+def check_folder(path: str) -> None:
+    from processing.errors import ScanWriteError
+
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
