@@ -126,6 +126,10 @@ def _sniff(head: bytes) -> str | None:
     return None
 
 
+#: Mesh and BIM files a user may pick as a scan by mistake (processing.models reads them).
+_DESIGN_MODEL_EXTENSIONS = (".obj", ".stl", ".off", ".gltf", ".glb", ".ifc")
+
+
 def _choose_format(path: Path) -> str:
     head = read_head(path, 1024)
     sniffed = _sniff(head)
@@ -134,6 +138,12 @@ def _choose_format(path: Path) -> str:
         # The content wins when the extension lies (a .txt that is really a PLY).
         return sniffed
     if by_extension is None:
+        if path.suffix.lower() in _DESIGN_MODEL_EXTENSIONS:
+            raise ScanReadError(
+                path,
+                "this is a design model, not a scan; load it with 'Load model…' in the Risk map "
+                "panel (or as MODEL of the 'distance' command).",
+            )
         raise ScanReadError(
             path,
             f"unknown point-cloud format '{path.suffix or '(no extension)'}'; "

@@ -151,3 +151,11 @@ def test_ascii_ply_cut_mid_line_is_reported_as_truncated(tmp_path):
     path.write_text(whole[: len(whole) - 200])  # stops in the middle of a vertex line
     with pytest.raises(ScanReadError, match=r"cut\.ply.*truncated: 50 vertices declared"):
         read_scan(path)
+
+
+@pytest.mark.parametrize("name", ["design.obj", "building.ifc", "part.stl"])
+def test_a_design_model_opened_as_a_scan_says_where_it_belongs(tmp_path, name):
+    path = tmp_path / name
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    with pytest.raises(ScanReadError, match=rf"{name}.*design model, not a scan.*Load model"):
+        read_scan(path)
