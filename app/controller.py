@@ -64,6 +64,10 @@ def _sample_index(n_points: int, size: int, seed: int) -> np.ndarray | None:
     return np.sort(np.random.default_rng(seed).choice(n_points, size=size, replace=False))
 
 
+#: File endings opened as the design model of the risk map rather than as a scan layer.
+DESIGN_MODEL_SUFFIXES = (".obj", ".stl", ".off", ".gltf", ".glb", ".ifc")
+
+
 class Controller(QObject):
     """Runs BuildScan's operations for one window. Methods run on the GUI thread."""
 
@@ -232,6 +236,11 @@ class Controller(QObject):
                     "It has been removed from File ▸ Open recent.",
                     "",
                 )
+                continue
+            if path.suffix.lower() in DESIGN_MODEL_SUFFIXES:
+                # Dropped or opened meshes and IFC files are design models, not scans (a PLY
+                # stays a scan: it is the common scan format, and a mesh PLY loads its vertices).
+                workers.append(self.load_design_model(path))
                 continue
             self.settings.set_last_folder(path.parent)
             workers.append(

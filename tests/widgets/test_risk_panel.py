@@ -381,3 +381,29 @@ def test_choosing_a_colour_map_recolours_the_continuous_view(computed):
     inferno = win.viewport.screenshot()
     changed = np.abs(inferno.astype(int) - viridis.astype(int)).max(axis=2) > 30
     assert changed.mean() > 0.05  # the scan (most of the view) is drawn in other colours
+
+
+def test_dropping_an_obj_loads_it_as_the_design_model_not_a_layer(qtbot, window, site, tmp_path):
+    from PySide6.QtCore import QMimeData, QPointF, QUrl
+    from PySide6.QtGui import QDropEvent
+
+    from processing.models import write_obj
+
+    scan, model = site
+    window.controller.add_cloud(scan, "Add site scan")
+    path = write_obj(model, tmp_path / "design.obj")
+    mime = QMimeData()
+    mime.setUrls([QUrl.fromLocalFile(str(path))])
+    window.dropEvent(
+        QDropEvent(
+            QPointF(50, 50),
+            Qt.DropAction.CopyAction,
+            mime,
+            Qt.MouseButton.NoButton,
+            Qt.KeyboardModifier.NoModifier,
+        )
+    )
+    qtbot.waitUntil(lambda: window.state.design_model is not None, timeout=30_000)
+    wait_idle(qtbot, window)
+    assert len(window.state.layers) == 1 and window.last_error is None
+    assert window.state.design_model.n_triangles == model.n_triangles
