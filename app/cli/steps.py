@@ -27,8 +27,7 @@ def check_output(path: str) -> None:
             f"cannot write '{target.suffix or '(no extension)'}' files; "
             f"choose one of {', '.join(WRITE_EXTENSIONS)}.",
         )
-    if not target.parent.is_dir():
-        raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
+    check_folder(path)
 
 
 def format_of(path: str | Path) -> str:
@@ -58,6 +57,7 @@ def class_histogram(values: np.ndarray) -> dict[str, int]:
 
 
 def check_folder(path: str) -> None:
+    """Refuse an output whose folder is missing, before any (long) processing."""
     from processing.errors import ScanWriteError
 
     target = Path(path)
