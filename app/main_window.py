@@ -21,6 +21,7 @@ from PySide6.QtWidgets import (
     QProgressBar,
     QPushButton,
     QScrollArea,
+    QTabWidget,
     QToolBar,
     QWidget,
 )
@@ -140,6 +141,9 @@ class MainWindow(QMainWindow):
             [self.dock_layers, self.dock_preprocess], [340, 470], Qt.Orientation.Vertical
         )
         self.resizeDocks([self.dock_ransac, self.dock_legend], [390, 420], Qt.Orientation.Vertical)
+        self._build_tools()
+        # Six tool tabs share the right column: vertical tabs keep every title readable.
+        self.setTabPosition(Qt.DockWidgetArea.RightDockWidgetArea, QTabWidget.TabPosition.East)
 
         self._build_status_bar()
         self._build_actions()
@@ -166,6 +170,25 @@ class MainWindow(QMainWindow):
         dock.setMinimumWidth(max(DOCK_MIN_WIDTH, needed + 4))
         self.addDockWidget(area, dock)
         return dock
+
+    def _build_tools(self) -> None:
+        """The feature tools; their docks are tabs beside the segmentation panel."""
+        from app.tools.curtainwall import CurtainWallTool
+        from app.tools.denoise import DenoiseTool
+        from app.tools.quality import QualityTool
+        from app.tools.registration import RegistrationTool
+
+        self.denoise_tool = DenoiseTool(self, tab_with=self.dock_ransac)
+        self.quality_tool = QualityTool(self, tab_with=self.dock_ransac)
+        self.curtainwall_tool = CurtainWallTool(self, tab_with=self.dock_ransac)
+        self.registration_tool = RegistrationTool(self, tab_with=self.dock_ransac)
+        self.tools = (
+            self.registration_tool,
+            self.denoise_tool,
+            self.quality_tool,
+            self.curtainwall_tool,
+        )
+        self.dock_ransac.raise_()
 
     def _build_status_bar(self) -> None:
         bar = self.statusBar()
@@ -314,6 +337,13 @@ class MainWindow(QMainWindow):
             lambda: self.state.set_point_size(self.state.point_size - 1),
             ["-"],
         )
+        self.action_registration_benchmark = a(
+            "Registration &benchmark…",
+            "action_registration_benchmark",
+            lambda: self.registration_tool.open_benchmark(),
+            None,
+            "Compare the registration methods on stress scenarios (MCPEI, PAPERS.md §4)",
+        )
         self.action_about = a("&About BuildScan", "action_about", self.show_about)
         self.action_shortcuts = a(
             "&Keyboard shortcuts", "action_shortcuts", self.show_shortcuts, "F1"
@@ -353,9 +383,17 @@ class MainWindow(QMainWindow):
             self.dock_preprocess,
             self.dock_ransac,
             self.dock_risk,
+            *(dock for tool in self.tools for dock in tool.docks),
             self.dock_legend,
         ):
             view_menu.addAction(dock.toggleViewAction())
+        tools_menu = menu.addMenu("&Tools")
+        for tool in self.tools:
+            for dock in tool.docks:
+                action = tools_menu.addAction(dock.windowTitle())
+                action.triggered.connect(lambda _=False, t=tool, d=dock: t.show_dock(d))
+        tools_menu.addSeparator()
+        tools_menu.addAction(self.action_registration_benchmark)
         help_menu = menu.addMenu("&Help")
         help_menu.addAction(self.action_shortcuts)
         help_menu.addAction(self.action_about)
@@ -639,21 +677,27 @@ class MainWindow(QMainWindow):
             self.viewport.reset_camera()
 
     def _give_risk_dock_room(self) -> None:
-        """Let the risk panel (histogram, object table, exports) show whole if it can.
+        self.give_dock_room(self.dock_risk)
 
-        The legend below keeps at least its own minimum; the risk dock never shrinks here.
+    def give_dock_room(self, dock: QDockWidget) -> None:
+        """Let a right-column tool panel (tables, plots, exports) show whole if it can.
+
+        The legend below keeps at least its own minimum; the dock never shrinks here.
         """
-        if self._closed or not self.dock_legend.isVisible():
+        if self._closed or not self.dock_legend.isVisible() or not dock.isVisible():
             return
-        total = self.dock_risk.height() + self.dock_legend.height()
-        title = self.dock_risk.height() - self.dock_risk.widget().height()
+        if self.dockWidgetArea(dock) != self.dockWidgetArea(self.dock_legend) or dock.isFloating():
+            return
+        total = dock.height() + self.dock_legend.height()
+        title = dock.height() - dock.widget().height()
         # The tab bar under the tabified docks is part of neither dock's height.
-        need = self.risk_panel.sizeHint().height() + title + 2 * self.fontMetrics().lineSpacing()
+        need = dock.widget().widget().sizeHint().height() + title
+        need += 2 * self.fontMetrics().lineSpacing()
         legend_need = self.legend_panel.minimumSizeHint().height() + title
         wanted = min(need, total - legend_need)
-        if total > 0 and wanted > self.dock_risk.height():
+        if total > 0 and wanted > dock.height():
             self.resizeDocks(
-                [self.dock_risk, self.dock_legend],
+                [dock, self.dock_legend],
                 [wanted, total - wanted],
                 Qt.Orientation.Vertical,
             )

@@ -56,6 +56,24 @@ DEFAULT_PARAMETERS: dict[str, dict] = {
         "show_model": True,
         "cmap": "viridis",
     },
+    # PAPERS.md §5: 0.2 m line threshold, 500 inliers, 100 iterations, merge within 0.2.
+    "curtainwall": {
+        "labels": "",  # "" = the traditional colour + plane-distance classifier
+        "line_threshold": 0.2,
+        "min_inliers": 500,
+        "iterations": 100,
+        "merge_tolerance": 0.2,
+        "show_lines": True,
+        "show_panels": True,
+    },
+    # PAPERS.md §2: latent 2, batch 256, 10 clusters.
+    "denoise": {
+        "method": "kmeans",
+        "n_clusters": 10,
+        "epochs": 20,
+        "seed": 0,
+    },
+    "registration": {"method": "auto", "scale": 0.0, "max_iterations": 50},
 }
 
 Rgb = tuple[int, int, int]

@@ -487,9 +487,13 @@ class Viewport(QWidget):
         *,
         opacity: float = 0.35,
         colour: str | tuple[int, int, int] = "#b8c4d6",
+        face_rgb: np.ndarray | None = None,
         visible: bool = True,
     ) -> None:
-        """Show (or replace) triangle mesh ``key`` (local coordinates), translucent by default."""
+        """Show (or replace) triangle mesh ``key`` (local coordinates), translucent by default.
+
+        ``face_rgb`` ((T, 3) uint8) colours each triangle (panels by material) instead of ``colour``.
+        """
         if self._closed:
             return
         import pyvista
@@ -501,9 +505,13 @@ class Viewport(QWidget):
         mesh = pyvista.PolyData(vertices, faces)
         if isinstance(colour, tuple):
             colour = "#{:02x}{:02x}{:02x}".format(*colour)
+        colouring: dict = {"color": colour}
+        if face_rgb is not None:
+            mesh.cell_data["rgb"] = np.ascontiguousarray(face_rgb, dtype=np.uint8).reshape(-1, 3)
+            colouring = {"scalars": "rgb", "rgb": True, "show_scalar_bar": False}
         actor = self.plotter.add_mesh(
             mesh,
-            color=colour,
+            **colouring,
             opacity=float(min(max(opacity, 0.0), 1.0)),
             show_edges=False,
             lighting=True,
@@ -520,6 +528,62 @@ class Viewport(QWidget):
             "opacity": float(opacity),
         }
         self.request_render()
+
+    def show_lines(
+        self,
+        key,
+        segments: np.ndarray,
+        *,
+        rgb: np.ndarray | tuple[int, int, int] = (255, 255, 255),
+        width: float = 3.0,
+        visible: bool = True,
+    ) -> None:
+        """Show (or replace) line segments ``key``: ``segments`` is (M, 2, 3) local coordinates.
+
+        ``rgb`` is one colour or one (M, 3) uint8 colour per segment. Lines are drawn
+        without lighting so they read the same from every side (fitted mullions, axes).
+        """
+        if self._closed:
+            return
+        import pyvista
+
+        segments = np.asarray(segments, dtype=np.float64).reshape(-1, 2, 3)
+        self.remove(key)
+        if not len(segments):
+            return
+        vertices = np.ascontiguousarray(segments.reshape(-1, 3), dtype=np.float32)
+        pairs = np.arange(len(vertices), dtype=np.int64).reshape(-1, 2)
+        cells = np.hstack([np.full((len(pairs), 1), 2, dtype=np.int64), pairs]).ravel()
+        mesh = pyvista.PolyData(vertices, lines=cells)
+        colours = np.asarray(rgb, dtype=np.uint8)
+        if colours.ndim == 1:
+            colours = np.tile(colours, (len(segments), 1))
+        mesh.cell_data["rgb"] = np.ascontiguousarray(colours[: len(segments)])
+        actor = self.plotter.add_mesh(
+            mesh,
+            scalars="rgb",
+            rgb=True,
+            line_width=float(width),
+            lighting=False,
+            show_scalar_bar=False,
+            reset_camera=False,
+            pickable=False,
+            render=False,
+        )
+        actor.SetVisibility(bool(visible))
+        self._meshes[key] = {
+            "actor": actor,
+            "n_triangles": 0,
+            "n_segments": len(segments),
+            "visible": bool(visible),
+            "opacity": 1.0,
+        }
+        self.request_render()
+
+    def n_segments(self, key) -> int:
+        """How many line segments ``key`` shows (0 when it is not shown)."""
+        entry = self._meshes.get(key)
+        return 0 if entry is None else int(entry.get("n_segments", 0))
 
     def has_mesh(self, key) -> bool:
         return key in self._meshes

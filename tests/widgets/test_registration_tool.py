@@ -1,0 +1,96 @@
+"""Registration in the real window: run on two layers, accept, revert; the benchmark dialog."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.tools.registration import SOURCE_KEY, local_transform
+from tests.widgets.conftest import wait_idle
+
+
+@pytest.fixture(scope="module")
+def pair():
+    from processing.registration import transform_from_euler
+    from processing.synthetic import generate_building
+
+    target = generate_building(20_000, kind="hall", rng=11)
+    truth = transform_from_euler(1.0, 1.0, 10.0, (0.0, 0.0, -2.0))
+    # The source is the target moved by the inverse: registering it back must find ``truth``.
+    inverse = np.linalg.inv(truth)
+    moved = target.points @ inverse[:3, :3].T + inverse[:3, 3]
+    source = target.replace(points=moved, name="moved hall")
+    return source, target, truth
+
+
+def test_register_accept_revert(qtbot, window, pair, tmp_path):
+    source_cloud, target_cloud, truth = pair
+    source = window.controller.add_cloud(source_cloud, "Add source")
+    target = window.controller.add_cloud(target_cloud, "Add target")
+    tool = window.registration_tool
+    tool.show_dock(tool.dock)
+    panel = tool.panel
+    qtbot.waitUntil(tool.pair_shown, timeout=5_000)
+    assert (panel.source_id(), panel.target_id()) == (source.id, target.id)
+    # Source and target are drawn in two colours in place of their own look.
+    assert not window.viewport.is_visible(source.id)
+    assert window.viewport.n_points_shown(SOURCE_KEY) == source.n_displayed
+
+    with qtbot.waitSignal(tool.registered, timeout=120_000):
+        tool.run_registration()
+    wait_idle(qtbot, window)
+    result = tool.result
+    assert "fitness" in panel.label_registration_readout.text()
+    assert panel.matrix_text()
+    from processing.registration import rotation_error_deg
+
+    assert rotation_error_deg(result.transform, truth) < 0.5
+    # Before Accept the layer is untouched; only its drawing moved.
+    assert window.state.layer(source.id).cloud is source_cloud
+
+    panel.button_accept_registration.click()
+    moved = window.state.layer(source.id).cloud.points
+    np.testing.assert_allclose(moved, target_cloud.points, atol=0.05)
+    assert window.state.history[-1]["operation"] == "registration"
+
+    panel.button_revert_registration.click()
+    np.testing.assert_array_equal(window.state.layer(source.id).cloud.points, source_cloud.points)
+    # Accept is undoable like every edit.
+    panel.button_accept_registration.click()
+    window.controller.undo_stack.undo()
+    np.testing.assert_array_equal(window.state.layer(source.id).cloud.points, source_cloud.points)
+
+    out = tool.save_matrix(tmp_path / "matrix.txt")
+    from processing.registration import read_transform
+
+    np.testing.assert_allclose(read_transform(out), result.transform)
+
+
+def test_local_transform_matches_the_global_one():
+    rng = np.random.default_rng(1)
+    from processing.registration import transform_from_euler
+
+    transform = transform_from_euler(5.0, -3.0, 40.0, (3.0, -2.0, 1.0))
+    s_src, s_tgt = np.array([1000.0, 2000.0, 10.0]), np.array([1100.0, 1900.0, 0.0])
+    p = rng.normal(size=(5, 3))
+    world = (p + s_src) @ transform[:3, :3].T + transform[:3, 3]
+    local = local_transform(transform, s_src, s_tgt)
+    np.testing.assert_allclose(p @ local[:3, :3].T + local[:3, 3], world - s_tgt, atol=1e-9)
+
+
+def test_benchmark_dialog_fills_its_table(qtbot, window, pair):
+    _, target_cloud, _ = pair
+    layer = window.controller.add_cloud(target_cloud, "Add hall")
+    tool = window.registration_tool
+    dialog = tool.open_benchmark()
+    settings = dialog.settings()
+    assert settings["source_id"] == layer.id
+    settings["params"].update(
+        scenarios=("10",), noise=("none",), methods=("icp", "fgr"), repeats=1, max_points=5_000
+    )
+    with qtbot.waitSignal(tool.benchmark_finished, timeout=180_000):
+        tool.run_benchmark(settings)
+    wait_idle(qtbot, window)
+    rows = dialog.table_rows()
+    assert rows and any("icp" in " ".join(row).lower() for row in rows)
+    assert dialog.result() is not None
