@@ -494,6 +494,8 @@ class MainWindow(QMainWindow):
         super().showEvent(event)
         if not self._docks_fitted:
             self._docks_fitted = True
+            # Segmentation is the right column's first tool: its tab is the one open.
+            self.dock_ransac.raise_()
             self._fit_docks()
 
     # drawing ----------------------------------------------------------------------

@@ -38,10 +38,13 @@ from app.cli.arguments import (
     sor_pair,
     threshold_pair,
 )
+from app.cli.bench_registration_command import add_bench_registration_parser
+from app.cli.curtainwall_command import add_curtainwall_parser
 from app.cli.constants import COMMANDS, EXIT_OK, EXIT_UNEXPECTED, EXIT_USAGE, PROG
 from app.cli.distance_command import run_distance, summarise_distance
 from app.cli.output import emit_result
 from app.cli.planes_command import run_planes, summarise_planes
+from app.cli.register_command import add_register_parser
 from app.cli.scan_commands import (
     run_compare,
     run_generate,
@@ -264,6 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
     distance.add_argument("--objects", metavar="CSV", help="object table as CSV")
     distance.add_argument("--report", metavar="HTML", help="self-contained HTML report")
     distance.set_defaults(run=run_distance, summary=summarise_distance)
+    add_bench_registration_parser(commands, common)
+    add_register_parser(commands, common)
+    add_curtainwall_parser(commands, common)
     return parser
 
 

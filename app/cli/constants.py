@@ -1,7 +1,7 @@
 """Names and exit codes of the command line."""
 
 PROG = "buildscan"
-COMMANDS = ("info", "preprocess", "planes", "compare", "generate", "distance")
+COMMANDS = ("info", "preprocess", "planes", "compare", "generate", "distance", "bench-registration", "register", "curtainwall", "make-facade")
 
 EXIT_OK = 0
 EXIT_UNEXPECTED = 1

@@ -29,6 +29,7 @@ class Tool(QObject):
         self.controller = window.controller
         self.viewport = window.viewport
         self.docks: list[QDockWidget] = []
+        self._open: dict[QDockWidget, bool] = {}
 
     def add_dock(
         self,
@@ -43,6 +44,10 @@ class Tool(QObject):
         if tab_with is not None:
             self.window.tabifyDockWidget(tab_with, dock)
         self.docks.append(dock)
+        # isVisible() stays true for a tabified dock whose tab is not the open one;
+        # visibilityChanged does follow the tabs, so it is what "open" means here.
+        self._open[dock] = False
+        dock.visibilityChanged.connect(lambda visible, d=dock: self._open.__setitem__(d, visible))
         # After the dock layout has settled, or the resize is undone by it.
         dock.visibilityChanged.connect(
             lambda visible, d=dock: (
@@ -50,6 +55,10 @@ class Tool(QObject):
             )
         )
         return dock
+
+    def is_open(self, dock: QDockWidget) -> bool:
+        """True when the dock's panel is on screen (its tab is the open one)."""
+        return self._open.get(dock, False) and dock.isVisible()
 
     def show_dock(self, dock: QDockWidget) -> None:
         dock.show()

@@ -132,7 +132,7 @@ class RegistrationTool(Tool):
         ids = (self.panel.source_id(), self.panel.target_id())
         wanted = (
             self.panel.check_contrast_colours.isChecked()
-            and self.dock.isVisible()
+            and self.is_open(self.dock)
             and None not in ids
             and ids[0] != ids[1]
             and all(self.state.has_layer(i) for i in ids)
