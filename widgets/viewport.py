@@ -101,6 +101,7 @@ class Viewport(QWidget):
         self._closed = False
         self._entries: dict[object, dict] = {}
         self._meshes: dict[object, dict] = {}
+        self._overlay = None  # the renderer of on-top overlays, made when first needed
         self._fly_steps: list[tuple[np.ndarray, np.ndarray]] = []
         self._point_size = 2.0
         self._bar_key: object | None = None
@@ -283,7 +284,10 @@ class Viewport(QWidget):
         if key in self._meshes:
             entry = self._meshes.pop(key)
             with contextlib.suppress(Exception):
-                self.plotter.remove_actor(entry["actor"], render=False)
+                if entry.get("on_top"):
+                    self._top_renderer().RemoveActor(entry["actor"])
+                else:
+                    self.plotter.remove_actor(entry["actor"], render=False)
             self.request_render()
 
     def _remove_actor(self, key) -> None:
@@ -489,10 +493,12 @@ class Viewport(QWidget):
         colour: str | tuple[int, int, int] = "#b8c4d6",
         face_rgb: np.ndarray | None = None,
         visible: bool = True,
+        on_top: bool = False,
     ) -> None:
         """Show (or replace) triangle mesh ``key`` (local coordinates), translucent by default.
 
-        ``face_rgb`` ((T, 3) uint8) colours each triangle (panels by material) instead of ``colour``.
+        ``face_rgb`` ((T, 3) uint8) colours each triangle (panels by material) instead of ``colour``;
+        ``on_top`` draws the mesh over the clouds (see :meth:`_top_renderer`).
         """
         if self._closed:
             return
@@ -521,13 +527,43 @@ class Viewport(QWidget):
             render=False,
         )
         actor.SetVisibility(bool(visible))
+        if on_top:
+            self._move_on_top(actor)
         self._meshes[key] = {
             "actor": actor,
             "n_triangles": len(triangles),
             "visible": bool(visible),
             "opacity": float(opacity),
+            "on_top": bool(on_top),
         }
         self.request_render()
+
+    def _top_renderer(self):
+        """A renderer layered over the scene, sharing its camera: what it draws is never hidden.
+
+        Fitted lines and panels lie in the scanned surface itself, so a dense cloud would
+        bury them; drawn in a layer of their own (the depth buffer is cleared between
+        layers) they stay visible, as overlays do in CloudCompare.
+        """
+        if self._overlay is None:
+            import vtk
+
+            window = _render_window(self.plotter)
+            top = vtk.vtkRenderer()
+            top.SetLayer(1)
+            top.InteractiveOff()
+            top.SetActiveCamera(self.plotter.renderer.GetActiveCamera())
+            window.SetNumberOfLayers(max(window.GetNumberOfLayers(), 2))
+            window.AddRenderer(top)
+            self._overlay = top
+        camera = self.plotter.renderer.GetActiveCamera()
+        if self._overlay.GetActiveCamera() is not camera:
+            self._overlay.SetActiveCamera(camera)
+        return self._overlay
+
+    def _move_on_top(self, actor) -> None:
+        self.plotter.renderer.RemoveActor(actor)
+        self._top_renderer().AddActor(actor)
 
     def show_lines(
         self,
@@ -537,11 +573,13 @@ class Viewport(QWidget):
         rgb: np.ndarray | tuple[int, int, int] = (255, 255, 255),
         width: float = 3.0,
         visible: bool = True,
+        on_top: bool = True,
     ) -> None:
         """Show (or replace) line segments ``key``: ``segments`` is (M, 2, 3) local coordinates.
 
         ``rgb`` is one colour or one (M, 3) uint8 colour per segment. Lines are drawn
-        without lighting so they read the same from every side (fitted mullions, axes).
+        without lighting so they read the same from every side (fitted mullions, axes),
+        and by default over the clouds (``on_top``).
         """
         if self._closed:
             return
@@ -571,12 +609,15 @@ class Viewport(QWidget):
             render=False,
         )
         actor.SetVisibility(bool(visible))
+        if on_top:
+            self._move_on_top(actor)
         self._meshes[key] = {
             "actor": actor,
             "n_triangles": 0,
             "n_segments": len(segments),
             "visible": bool(visible),
             "opacity": 1.0,
+            "on_top": bool(on_top),
         }
         self.request_render()
 

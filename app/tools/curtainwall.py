@@ -20,9 +20,10 @@ from widgets.curtainwall_panel import SECTION, CurtainWallPanel
 
 LINES_KEY = "curtainwall_lines"
 PANELS_KEY = "curtainwall_panels"
-#: Okabe-Ito orange and blue: horizontal and vertical mullions told apart at a glance.
-HORIZONTAL_RGB = (230, 159, 0)
-VERTICAL_RGB = (0, 114, 178)
+#: Okabe-Ito yellow and vermillion: horizontal and vertical mullions told apart at a glance,
+#: and from the blue glass and grey aluminium panels under them.
+HORIZONTAL_RGB = (240, 228, 66)
+VERTICAL_RGB = (213, 94, 0)
 #: Glass light blue, aluminium grey, unknown (no points voted) dark red.
 MATERIAL_RGB = {"glass": (140, 200, 235), "aluminium": (175, 175, 175), "unknown": (120, 40, 40)}
 PANEL_OPACITY = 0.55
@@ -142,10 +143,28 @@ class CurtainWallTool(Tool):
         lines = sum(len(f.lines) for f in facades)
         first = facades[0] if facades else None
         size = f"; facade 1 is {first.length:.2f} × {first.height:.2f} m" if first else ""
-        return (
+        text = (
             f"{len(facades)} facade(s), {lines} mullion lines, {panels} panels{size} "
             f"(classes: {self.result.label_source})."
         )
+        # A sparse cloud cannot reach the paper's 500 points on a short mullion: say what to do.
+        min_inliers = int(self.state.parameters(SECTION).get("min_inliers", 500))
+        for facade in facades:
+            missing = [
+                name
+                for name, found in (
+                    ("vertical", facade.vertical_lines),
+                    ("horizontal", facade.horizontal_lines),
+                )
+                if len(found) < 3
+            ]
+            if missing:
+                text += (
+                    f" Facade {facade.index} has few {' and '.join(missing)} mullions: for a "
+                    f"sparse cloud lower 'Min. inliers' (now {min_inliers})."
+                )
+                break
+        return text
 
     # overlays ---------------------------------------------------------------------
     def draw_overlays(self) -> None:
@@ -177,7 +196,12 @@ class CurtainWallTool(Tool):
         if panels and p.get("show_panels", True):
             vertices, triangles, rgb = panel_triangles(panels)
             self.viewport.show_mesh(
-                PANELS_KEY, vertices + offset, triangles, opacity=PANEL_OPACITY, face_rgb=rgb
+                PANELS_KEY,
+                vertices + offset,
+                triangles,
+                opacity=PANEL_OPACITY,
+                face_rgb=rgb,
+                on_top=True,
             )
         else:
             self.viewport.remove(PANELS_KEY)

@@ -23,7 +23,7 @@ def noisy_facade():
 def facade():
     from processing.facade_synthetic import generate_facade
 
-    return generate_facade(rng=4)
+    return generate_facade(600_000, rng=4)
 
 
 def test_denoise_select_cluster_highlights_it_and_remove_makes_a_cleaned_layer(
@@ -109,10 +109,11 @@ def test_curtain_wall_overlays_lines_panels_and_exports_ifc(qtbot, window, facad
     assert window.viewport.n_segments(LINES_KEY) == n_lines
     assert window.viewport.has_mesh(PANELS_KEY)
     assert tool.panel.table.rowCount() == len(result.to_rows())
-    # The traditional labels went to their own field: the layer's own classes are kept.
+    # The traditional classifier's labels became the layer's facade classes, shown at once.
     fields = window.state.layer(layer.id).cloud.fields
-    assert "facade_class_traditional" in fields
-    np.testing.assert_array_equal(fields["facade_class"], cloud.fields["facade_class"])
+    np.testing.assert_array_equal(fields["facade_class"], result.labels)
+    assert window.state.layer(layer.id).colour_by == "facade_class"
+    np.testing.assert_array_equal(fields["facade_truth"], cloud.fields["facade_truth"])
     assert tool.panel.table.item(0, 1).text() == "overall"
     assert abs(float(tool.panel.table.item(0, 2).text()) - result.facades[0].length) < 0.01
 
