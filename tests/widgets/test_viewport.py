@@ -112,3 +112,41 @@ def test_offscreen_view_orbits_with_the_mouse(qtbot):
     assert view.plotter.camera.GetPosition() != before
     qtbot.waitUntil(lambda: label.pixmap() is not None and not label.pixmap().isNull())
     view.close()
+
+
+def greenish(image: np.ndarray) -> int:
+    """Pixels of a lit green face (lighting darkens it, the hue stays)."""
+    r, g, b = (image[:, :, i].astype(int) for i in range(3))
+    return int(((g > r + 50) & (g > b + 50)).sum())
+
+
+def test_overlay_lines_and_panels_stay_visible_over_a_dense_cloud(viewport):
+    # A dense slab of points with a line and a panel lying inside it: drawn in the
+    # overlay layer they are not buried by the points around them.
+    rng = np.random.default_rng(1)
+    slab = np.column_stack(
+        [rng.random(80_000) * 10, rng.random(80_000) * 10, rng.random(80_000) * 0.4]
+    )
+    viewport.show_cloud(1, slab, rgb=np.tile(np.array(BLUE, np.uint8), (len(slab), 1)))
+    viewport.set_point_size(6)
+    segments = np.array([[[0.0, 5.0, 0.2], [10.0, 5.0, 0.2]], [[5.0, 0.0, 0.2], [5.0, 10.0, 0.2]]])
+    viewport.show_lines("lines", segments, rgb=np.array([RED, RED], np.uint8), width=6)
+    assert viewport.n_segments("lines") == 2
+    image = viewport.screenshot()
+    assert count(image, RED, 40) > 300
+    vertices = np.array([[1.0, 1.0, 0.2], [3.0, 1.0, 0.2], [3.0, 3.0, 0.2], [1.0, 3.0, 0.2]])
+    green = (20, 200, 40)
+    viewport.show_mesh(
+        "panel",
+        vertices,
+        np.array([[0, 1, 2], [0, 2, 3]]),
+        opacity=1.0,
+        face_rgb=np.array([green, green], np.uint8),
+        on_top=True,
+    )
+    assert greenish(viewport.screenshot()) > 300
+    viewport.remove("lines")
+    viewport.remove("panel")
+    assert viewport.n_segments("lines") == 0 and not viewport.has_mesh("panel")
+    image = viewport.screenshot()
+    assert count(image, RED, 40) == 0 and greenish(image) == 0
