@@ -1,0 +1,104 @@
+"""The register command: align SOURCE onto TARGET, print the 4x4 transform and its figures."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from app.cli.arguments import positive_float, positive_int
+from app.cli.output import format_number
+from app.cli.steps import check_folder, check_output, read_input
+
+#: Method names for --method (kept equal to processing.registration.METHODS,
+#: which tests check, without importing the core at parser build time).
+METHOD_CHOICES = (
+    "auto",
+    "icp",
+    "icp-plane",
+    "gicp",
+    "ndt",
+    "ransac",
+    "fgr",
+    "filterreg",
+    "two-stage",
+)
+
+
+def add_register_parser(commands, common: argparse.ArgumentParser) -> None:
+    """Add ``register`` to the subcommands."""
+    parser = commands.add_parser(
+        "register",
+        parents=[common],
+        help="align a scan onto another: ICP, GICP, NDT, RANSAC, FGR, FilterReg, auto",
+        description="Finds the rigid transform mapping SOURCE onto TARGET (PAPERS.md §1, §4). "
+        "The default 'auto' needs no initial guess. The transform maps global source "
+        "coordinates onto global target coordinates.",
+    )
+    parser.add_argument("source", metavar="SOURCE", help="scan to move (any readable format)")
+    parser.add_argument("target", metavar="TARGET", help="scan kept fixed")
+    parser.add_argument("--method", choices=METHOD_CHOICES, default="auto", help="default auto")
+    parser.add_argument(
+        "--scale",
+        type=positive_float,
+        metavar="S",
+        help="voxel size in scene units; feature radii follow from it (default: from the data)",
+    )
+    parser.add_argument(
+        "--iterations", type=positive_int, metavar="N", help="iteration cap of local methods"
+    )
+    parser.add_argument("--init", metavar="T.txt", help="initial 4x4 transform (text, 4 rows)")
+    parser.add_argument("--out", metavar="ALIGNED", help="write the moved source scan here")
+    parser.add_argument("--matrix", metavar="OUT.txt", help="write the 4x4 transform as text")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    parser.set_defaults(run=run_register, summary=summarise_register)
+
+
+def run_register(args: argparse.Namespace) -> dict[str, Any]:
+    from processing.registration import (
+        RegistrationParams,
+        apply_transform,
+        read_transform,
+        register,
+        write_transform,
+    )
+
+    # Validate parameters and outputs before the (possibly long) reads.
+    params = RegistrationParams(scale=args.scale, max_iterations=args.iterations)
+    if args.out is not None:
+        check_output(args.out)
+    if args.matrix is not None:
+        check_folder(args.matrix)
+    init = read_transform(args.init) if args.init is not None else None
+
+    source = read_input(args.source)
+    target = read_input(args.target)
+    result = register(source, target, args.method, params, init=init, rng=args.seed)
+
+    summary: dict[str, Any] = {"source": str(Path(args.source)), "target": str(Path(args.target))}
+    summary.update(result.to_dict())
+    summary.update({"points_source": len(source), "points_target": len(target)})
+    if args.matrix is not None:
+        summary["matrix"] = write_transform(args.matrix, result.transform)
+    if args.out is not None:
+        from processing.io import write_scan
+
+        moved = apply_transform(source, result.transform)
+        summary["out"] = write_scan(moved, Path(args.out))
+    return summary
+
+
+def summarise_register(result: dict[str, Any]) -> str:
+    rmse = "n/a" if result.get("rmse") is None else format_number(result["rmse"])
+    lines = [
+        f"{result['source']} onto {result['target']} ({result['method']}, scale "
+        f"{format_number(result['scale'])}): fitness {result['fitness']:.3f}, RMSE {rmse}, "
+        f"{result['iterations']} iterations, {result['seconds']:.2f} s"
+        + ("" if result["converged"] else " (not converged)"),
+        "transform (source -> target):",
+    ]
+    lines += ["  " + " ".join(f"{value: .9f}" for value in row) for row in result["transform"]]
+    for key in ("matrix", "out"):
+        if key in result:
+            lines.append(f"wrote {result[key]}")
+    return "\n".join(lines)
