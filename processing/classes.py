@@ -10,6 +10,9 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+# Curtain-wall classes (70-72) live with their module; the defaults below know them.
+from processing.facade_classes import FACADE_CLASS_COLOURS, FACADE_CLASS_NAMES
+
 #: LAS 1.4 R15 table 17 (ASPRS standard point classes).
 ASPRS_CLASS_NAMES: dict[int, str] = {
     0: "Never classified",
@@ -101,10 +104,16 @@ def default_class_colour(code: int, field_name: str = "") -> tuple[int, int, int
         return ASPRS_CLASS_COLOURS[code]
     if code in BUILDING_CLASS_COLOURS and field_name != "classification":
         return BUILDING_CLASS_COLOURS[code]
+    if code in FACADE_CLASS_COLOURS:
+        return FACADE_CLASS_COLOURS[code]
     return _PALETTE[int(code) % len(_PALETTE)]
 
 
 def default_class_name(code: int, field_name: str = "") -> str:
     if field_name == "classification":
-        return ASPRS_CLASS_NAMES.get(int(code), f"Class {int(code)}")
-    return BUILDING_CLASS_NAMES.get(int(code), f"Class {int(code)}")
+        return ASPRS_CLASS_NAMES.get(
+            int(code), FACADE_CLASS_NAMES.get(int(code), f"Class {int(code)}")
+        )
+    return BUILDING_CLASS_NAMES.get(
+        int(code), FACADE_CLASS_NAMES.get(int(code), f"Class {int(code)}")
+    )
