@@ -39,8 +39,9 @@ from app.cli.arguments import (
     threshold_pair,
 )
 from app.cli.bench_registration_command import add_bench_registration_parser
-from app.cli.curtainwall_command import add_curtainwall_parser
 from app.cli.constants import COMMANDS, EXIT_OK, EXIT_UNEXPECTED, EXIT_USAGE, PROG
+from app.cli.curtainwall_command import add_curtainwall_parser
+from app.cli.denoise_command import add_denoise_parser, add_quality_parser
 from app.cli.distance_command import run_distance, summarise_distance
 from app.cli.output import emit_result
 from app.cli.planes_command import run_planes, summarise_planes
@@ -270,6 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_bench_registration_parser(commands, common)
     add_register_parser(commands, common)
     add_curtainwall_parser(commands, common)
+    add_denoise_parser(commands, common)
+    add_quality_parser(commands, common)
     return parser
 
 

@@ -1,7 +1,20 @@
 """Names and exit codes of the command line."""
 
 PROG = "buildscan"
-COMMANDS = ("info", "preprocess", "planes", "compare", "generate", "distance", "bench-registration", "register", "curtainwall", "make-facade")
+COMMANDS = (
+    "info",
+    "preprocess",
+    "planes",
+    "compare",
+    "generate",
+    "distance",
+    "bench-registration",
+    "register",
+    "curtainwall",
+    "make-facade",
+    "denoise",
+    "quality",
+)
 
 EXIT_OK = 0
 EXIT_UNEXPECTED = 1

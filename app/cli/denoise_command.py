@@ -1,0 +1,313 @@
+"""The denoise and quality commands: VAE latent-clustering noise removal (PAPERS.md §2)
+and per-plane quality figures (PAPERS.md §5)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.cli.arguments import positive_float, positive_int
+from app.cli.output import format_number
+from app.cli.steps import check_folder, check_output, read_input
+
+METHOD_CHOICES = ("kmeans", "agglomerative", "spectral", "gmm", "threshold")
+PLANE_FIELD = "plane_id"
+
+
+# --- argument types ------------------------------------------------------------------------
+def feature_list(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(",") if part.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(
+            f"expected field names separated by commas such as reprojection_error,image_count, "
+            f"got {text!r}"
+        )
+    return names
+
+
+def drop_choice(text: str) -> tuple[int, ...] | None:
+    """``auto`` (None: the suggested clusters), ``none`` or cluster ids ``i,j,...``."""
+    key = text.strip().lower()
+    if key == "auto":
+        return None
+    if key in ("none", ""):
+        return ()
+    try:
+        ids = tuple(int(part) for part in key.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected 'auto', 'none' or cluster numbers such as 3,7, got {text!r}"
+        ) from None
+    if any(i < 0 for i in ids):
+        raise argparse.ArgumentTypeError(f"cluster numbers are >= 0, got {text!r}")
+    return ids
+
+
+# --- parsers -------------------------------------------------------------------------------
+def add_denoise_parser(commands, common: argparse.ArgumentParser) -> None:
+    parser = commands.add_parser(
+        "denoise",
+        parents=[common],
+        help="remove noise by VAE latent clustering or single-parameter filters",
+        description="Standardises the chosen per-point features, trains a VAE on the cloud, "
+        "clusters its 2-D latent space and drops the noisiest clusters (PAPERS.md §2); or, "
+        "with --method threshold, applies the paper's single-parameter filters. OUT holds the "
+        "kept points with all their fields.",
+    )
+    parser.add_argument("file", metavar="FILE")
+    parser.add_argument(
+        "--features",
+        type=feature_list,
+        metavar="F1,F2,...",
+        help="per-point fields (LAS extra bytes, PLY properties, CSV columns) and/or geometric "
+        "features (knn_distance, plane_residual, density, normal_variation, hsv_*, lab_*); "
+        "default: the photogrammetric fields present, else the geometric set",
+    )
+    parser.add_argument(
+        "--method",
+        choices=METHOD_CHOICES,
+        default="kmeans",
+        help="clustering of the latent space, or threshold filters (default kmeans)",
+    )
+    parser.add_argument(
+        "--clusters", type=positive_int, default=10, metavar="K", help="clusters (default 10)"
+    )
+    parser.add_argument(
+        "--drop",
+        type=drop_choice,
+        default=None,
+        metavar="auto|I,J,...",
+        help="clusters to drop: 'auto' (the suggestion, default), 'none' or their numbers",
+    )
+    parser.add_argument(
+        "--epochs", type=positive_int, metavar="E", help="VAE training epochs (default 20)"
+    )
+    parser.add_argument(
+        "--train-sample",
+        type=positive_int,
+        metavar="N",
+        help="points the VAE is trained on (default 50000)",
+    )
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    parser.add_argument(
+        "--out", required=True, metavar="OUT", help="output scan of the kept points"
+    )
+    parser.add_argument("--report", metavar="CSV", help="per-cluster table as CSV")
+    parser.set_defaults(run=run_denoise, summary=summarise_denoise)
+
+
+def add_quality_parser(commands, common: argparse.ArgumentParser) -> None:
+    parser = commands.add_parser(
+        "quality",
+        parents=[common],
+        help="plane quality: STD, RMSE, MAE, completeness and density",
+        description="Fits the best plane by RANSAC and reports the STD, RMSE and MAE of the "
+        "point-to-plane distances, the completeness of the plane's area and the density "
+        "(neighbours within a sphere) (PAPERS.md §5): for the whole cloud, or with --planes "
+        f"for each plane of its '{PLANE_FIELD}' field (segmented by RANSAC when it has none).",
+    )
+    parser.add_argument("file", metavar="FILE")
+    parser.add_argument(
+        "--planes", action="store_true", help=f"one row per plane of field '{PLANE_FIELD}'"
+    )
+    parser.add_argument(
+        "--radius",
+        type=positive_float,
+        default=0.15,
+        metavar="R",
+        help="density sphere radius (scene units; default 0.15, PAPERS.md §5)",
+    )
+    parser.add_argument(
+        "--distance",
+        type=positive_float,
+        metavar="D",
+        help="RANSAC distance threshold (default: from the residuals)",
+    )
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    parser.add_argument("--out", metavar="OUT", help="scan file with the per-point field 'density'")
+    parser.set_defaults(run=run_quality, summary=summarise_quality)
+
+
+# --- denoise -------------------------------------------------------------------------------
+def _write_cluster_csv(rows: list[dict], feature_names: tuple[str, ...], path: str) -> Path:
+    from processing.atomic import atomic_output
+
+    columns = ["cluster", "count", "share", "noise_score", "suggested", "dropped", *feature_names]
+    target = Path(path)
+    with atomic_output(target) as tmp, open(tmp, "w", newline="", encoding="utf-8") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(columns)
+        for row in rows:
+            flat = {**row, **row["means"]}
+            writer.writerow(
+                [repr(v) if isinstance(v, float) else v for v in (flat[c] for c in columns)]
+            )
+    return target
+
+
+def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
+    from dataclasses import replace
+
+    from processing.denoise import DenoiseParams, VaeParams, denoise
+    from processing.io import write_scan
+
+    vae = VaeParams()
+    if args.epochs is not None:
+        vae = replace(vae, epochs=args.epochs)
+    if args.train_sample is not None:
+        vae = replace(vae, train_sample=max(2, args.train_sample))
+    params = DenoiseParams(
+        features=args.features or (),
+        method=args.method,
+        n_clusters=args.clusters,
+        vae=vae,
+    )
+    check_output(args.out)
+    if args.report is not None:
+        check_folder(args.report)
+
+    total_start = time.perf_counter()
+    start = time.perf_counter()
+    cloud = read_input(args.file)
+    read_seconds = time.perf_counter() - start
+    result = denoise(cloud, params, rng=args.seed)
+    drop = result.suggested_drop if args.drop is None else args.drop
+    keep = result.keep_mask(drop)
+    kept = int(np.count_nonzero(keep))
+    cleaned = cloud.select(keep, name=f"{cloud.name or 'layer'} denoised")
+    start = time.perf_counter()
+    out = write_scan(cleaned, Path(args.out))
+    write_seconds = time.perf_counter() - start
+
+    rows = []
+    for summary in result.clusters:
+        rows.append(
+            {
+                "cluster": summary.cluster,
+                "count": summary.count,
+                "share": summary.share,
+                "noise_score": summary.noise_score,
+                "suggested": summary.suggested,
+                "dropped": summary.cluster in drop,
+                "means": dict(summary.means),
+            }
+        )
+    output: dict[str, Any] = {
+        "file": str(Path(args.file)),
+        "points": len(cloud),
+        "method": result.method,
+        "features": list(result.features.names),
+        "clusters": rows,
+        "metrics": None if result.metrics is None else result.metrics.as_dict(),
+        "suggested_drop": list(result.suggested_drop),
+        "dropped_clusters": sorted(int(c) for c in drop),
+        "kept": kept,
+        "dropped": len(cloud) - kept,
+        "out": out,
+        "read_seconds": read_seconds,
+        "write_seconds": write_seconds,
+        "timings": dict(result.timings),
+    }
+    if args.report is not None:
+        output["report"] = _write_cluster_csv(rows, result.features.names, args.report)
+    output["seconds"] = time.perf_counter() - total_start
+    return output
+
+
+def summarise_denoise(result: dict[str, Any]) -> str:
+    lines = [
+        f"{result['file']}: {result['points']:,} points, {result['method']} on "
+        f"{', '.join(result['features'])}",
+    ]
+    metrics = result["metrics"]
+    if metrics is not None:
+        lines.append(
+            "silhouette {silhouette:.3f}, Calinski-Harabasz {calinski_harabasz:.6g}, "
+            "Davies-Bouldin {davies_bouldin:.3f}".format(**metrics)
+        )
+    for row in result["clusters"]:
+        means = ", ".join(f"{k} {format_number(v)}" for k, v in row["means"].items())
+        mark = " DROPPED" if row["dropped"] else (" (suggested)" if row["suggested"] else "")
+        lines.append(
+            f"  cluster {row['cluster']:>2}: {row['count']:>9,} points, "
+            f"score {row['noise_score']:6.2f}{mark}: {means}"
+        )
+    lines.append(f"kept {result['kept']:,}, dropped {result['dropped']:,}")
+    lines.append(f"wrote {result['out']}")
+    if "report" in result:
+        lines.append(f"wrote {result['report']}")
+    return "\n".join(lines)
+
+
+# --- quality -------------------------------------------------------------------------------
+def run_quality(args: argparse.Namespace) -> dict[str, Any]:
+    from processing.quality import QualityParams, assess_quality
+
+    params = QualityParams(distance_threshold=args.distance, density_radius=args.radius)
+    if args.out is not None:
+        check_output(args.out)
+    total_start = time.perf_counter()
+    cloud = read_input(args.file)
+    plane_source = "selection"
+    plane_field = None
+    if args.planes:
+        plane_field = PLANE_FIELD
+        if PLANE_FIELD in cloud.fields:
+            plane_source = "field"
+        else:
+            from processing.ransac import PlaneParams, segment_planes
+            from processing.thresholds import suggest_thresholds
+
+            suggestion = suggest_thresholds(cloud.points, rng=args.seed)
+            segmentation = segment_planes(
+                cloud.points,
+                PlaneParams(distance_threshold=float(suggestion.distance_threshold)),
+                rng=args.seed,
+            )
+            cloud = cloud.with_field(PLANE_FIELD, np.asarray(segmentation.plane_id))
+            plane_source = "segmented"
+    assessment = assess_quality(cloud, params, plane_field=plane_field, rng=args.seed)
+    density = assessment.density
+    counts, edges = assessment.histogram
+    result: dict[str, Any] = {
+        "file": str(Path(args.file)),
+        "points": len(cloud),
+        "radius": assessment.radius,
+        "plane_source": plane_source,
+        "planes": assessment.rows(),
+        "density": {
+            "mean": float(density.mean()),
+            "median": float(np.median(density)),
+            "min": int(density.min()),
+            "max": int(density.max()),
+        },
+        "histogram": {"counts": counts, "edges": edges},
+    }
+    if args.out is not None:
+        from processing.io import write_scan
+
+        result["out"] = write_scan(cloud.with_field("density", density), Path(args.out))
+    result["seconds"] = time.perf_counter() - total_start
+    return result
+
+
+def summarise_quality(result: dict[str, Any]) -> str:
+    lines = [
+        f"{result['file']}: {result['points']:,} points, density within {result['radius']:g}: "
+        f"median {result['density']['median']:g}, mean {result['density']['mean']:.1f}"
+    ]
+    for row in result["planes"]:
+        name = "selection" if row["plane_id"] < 0 else f"plane {row['plane_id']}"
+        lines.append(
+            f"  {name}: {row['points']:,} points, STD {format_number(row['std'])}, "
+            f"RMSE {format_number(row['rmse'])}, MAE {format_number(row['mae'])}, "
+            f"completeness {row['completeness']:.1%}, density median {row['density_median']:g}"
+        )
+    if "out" in result:
+        lines.append(f"wrote {result['out']}")
+    return "\n".join(lines)
