@@ -73,7 +73,8 @@ DEFAULT_PARAMETERS: dict[str, dict] = {
         "epochs": 20,
         "seed": 0,
     },
-    "registration": {"method": "auto", "scale": 0.0, "max_iterations": 50},
+    # The registration panel's method and parameters (widgets.registration_panel.DEFAULTS).
+    "registration": {"method": "auto", "params": {}},
 }
 
 Rgb = tuple[int, int, int]

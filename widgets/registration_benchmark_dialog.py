@@ -47,7 +47,8 @@ from PySide6.QtWidgets import (
 )
 
 from processing.registration import METHODS
-from processing.registration.benchmark import PAPER_METHODS, draw_benchmark, scenario_label
+from processing.registration.benchmark import PAPER_METHODS, scenario_label
+from processing.registration.benchmark_report import draw_benchmark
 from processing.registration.scenarios import NOISE_MODELS, SCENARIOS
 
 #: Columns of the results table: header, MCPEIRow attribute, digits, tooltip.

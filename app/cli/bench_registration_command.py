@@ -110,12 +110,8 @@ def mcpei_path(out: str | Path) -> Path:
 
 def run_bench_registration(args: argparse.Namespace) -> dict[str, Any]:
     from processing.registration import METHODS, RegistrationParams, read_transform
-    from processing.registration.benchmark import (
-        BenchmarkParams,
-        run_benchmark,
-        save_benchmark_png,
-        write_benchmark_csv,
-    )
+    from processing.registration.benchmark import BenchmarkParams, run_benchmark
+    from processing.registration.benchmark_report import save_benchmark_png, write_benchmark_csv
 
     unknown = [method for method in args.methods if method not in METHODS]
     if unknown:

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from app.cli.arguments import positive_float, positive_int
+from app.cli.arguments import non_negative_float, positive_float, positive_int
 from app.cli.output import format_number
 from app.cli.steps import check_folder, check_output, read_input
 
@@ -93,6 +93,12 @@ def add_denoise_parser(commands, common: argparse.ArgumentParser) -> None:
         metavar="N",
         help="points the VAE is trained on (default 50000)",
     )
+    parser.add_argument(
+        "--kl-weight",
+        type=non_negative_float,
+        metavar="B",
+        help="weight of the KL term, loss = MSE + B*KL (default 0.3; 1 is the paper's plain sum)",
+    )
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
     parser.add_argument(
         "--out", required=True, metavar="OUT", help="output scan of the kept points"
@@ -161,6 +167,8 @@ def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
         vae = replace(vae, epochs=args.epochs)
     if args.train_sample is not None:
         vae = replace(vae, train_sample=max(2, args.train_sample))
+    if args.kl_weight is not None:
+        vae = replace(vae, kl_weight=args.kl_weight)
     params = DenoiseParams(
         features=args.features or (),
         method=args.method,

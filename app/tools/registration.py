@@ -86,14 +86,23 @@ class RegistrationTool(Tool):
         self._pair_timer.setInterval(0)
         self._pair_timer.timeout.connect(self.draw_pair)
         self._pair_ids: tuple[int, ...] = ()
+        saved = self.state.parameters(SECTION)
+        p.set_settings({"method": saved.get("method", "auto"), "params": saved.get("params", {})})
         p.contrast_colours_toggled.connect(lambda _on: self._pair_timer.start())
-        p.settings_changed.connect(lambda _s: self._pair_timer.start())
+        p.settings_changed.connect(self._on_settings_changed)
         self.dock.visibilityChanged.connect(lambda _v: self._pair_timer.start())
         for signal in (self.state.layer_added, self.state.layer_removed, self.state.layer_changed):
             signal.connect(self._on_layers_changed)
         for signal in (self.state.layer_visibility_changed, self.state.colouring_changed):
             signal.connect(lambda *_: self._pair_timer.start())
         self._on_layers_changed()
+
+    def _on_settings_changed(self, settings: dict) -> None:
+        # The method and its parameters are remembered (the layers are per session).
+        self.state.set_parameters(
+            SECTION, method=settings.get("method", "auto"), params=dict(settings.get("params", {}))
+        )
+        self._pair_timer.start()
 
     # layers -----------------------------------------------------------------------
     def _layer_choices(self) -> list[tuple[int, str]]:
@@ -370,7 +379,7 @@ class RegistrationTool(Tool):
             self.export_benchmark(kind, path)
 
     def export_benchmark(self, kind: str, path):
-        from processing.registration.benchmark import save_benchmark_png, write_benchmark_csv
+        from processing.registration.benchmark_report import save_benchmark_png, write_benchmark_csv
 
         writer = write_benchmark_csv if kind == "csv" else save_benchmark_png
         return self.run(

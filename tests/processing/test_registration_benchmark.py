@@ -18,9 +18,8 @@ from processing.registration.benchmark import (
     RUN_COLUMNS,
     BenchmarkParams,
     run_benchmark,
-    save_benchmark_png,
-    write_benchmark_csv,
 )
+from processing.registration.benchmark_report import save_benchmark_png, write_benchmark_csv
 from processing.registration.mcpei import (
     compare_groups,
     holm_adjust,
@@ -454,7 +453,7 @@ def test_csv_tables_are_written_with_every_run_and_mcpei_row(small_result, tmp_p
 def test_png_plot_is_drawn_with_bars_boxes_and_curves(small_result, tmp_path):
     from matplotlib.figure import Figure
 
-    from processing.registration.benchmark import draw_benchmark
+    from processing.registration.benchmark_report import draw_benchmark
 
     figure = Figure(figsize=(9, 6))
     draw_benchmark(figure, small_result)

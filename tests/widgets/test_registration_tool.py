@@ -94,3 +94,18 @@ def test_benchmark_dialog_fills_its_table(qtbot, window, pair):
     rows = dialog.table_rows()
     assert rows and any("icp" in " ".join(row).lower() for row in rows)
     assert dialog.result() is not None
+
+
+def test_the_chosen_method_and_scale_are_remembered(qtbot, window, settings):
+    from app.main_window import MainWindow
+
+    panel = window.registration_tool.panel
+    panel.combo_method.setCurrentIndex(panel.combo_method.findData("ndt"))
+    panel.spin_scale.setValue(0.25)
+    assert window.state.parameters("registration")["method"] == "ndt"
+    other = MainWindow(settings)
+    qtbot.addWidget(other)
+    restored = other.registration_tool.panel.settings()
+    assert restored["method"] == "ndt"
+    assert restored["params"]["scale"] == pytest.approx(0.25)
+    other.close()
