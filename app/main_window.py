@@ -116,7 +116,7 @@ class MainWindow(QMainWindow):
             Qt.DockWidgetArea.LeftDockWidgetArea,
         )
         self.dock_ransac = self._dock(
-            "RANSAC segmentation",
+            "Segment",
             "dock_ransac",
             self.ransac_panel,
             Qt.DockWidgetArea.RightDockWidgetArea,
@@ -177,12 +177,16 @@ class MainWindow(QMainWindow):
         from app.tools.denoise import DenoiseTool
         from app.tools.quality import QualityTool
         from app.tools.registration import RegistrationTool
+        from app.tools.semantic import SemanticTool
 
+        # Created in tab order: classify, register, clean, assess, reconstruct.
+        self.semantic_tool = SemanticTool(self, tab_with=self.dock_ransac)
+        self.registration_tool = RegistrationTool(self, tab_with=self.dock_ransac)
         self.denoise_tool = DenoiseTool(self, tab_with=self.dock_ransac)
         self.quality_tool = QualityTool(self, tab_with=self.dock_ransac)
         self.curtainwall_tool = CurtainWallTool(self, tab_with=self.dock_ransac)
-        self.registration_tool = RegistrationTool(self, tab_with=self.dock_ransac)
         self.tools = (
+            self.semantic_tool,
             self.registration_tool,
             self.denoise_tool,
             self.quality_tool,

@@ -371,6 +371,25 @@ class SessionState(QObject):
             self._class_colours[field_name][int(code)] = rgb
             self.class_colours_changed.emit(field_name)
 
+    def suggest_class_colours(self, field_name: str, colours: dict[int, Rgb]) -> None:
+        """Colours a result brings (a model's class table) for classes not coloured yet.
+
+        A colour the user chose before, for a class of the same name, still wins.
+        """
+        known = self._class_colours.setdefault(field_name, {})
+        changed = False
+        for code, rgb in colours.items():
+            code = int(code)
+            if code in known:
+                continue
+            remembered = None
+            if self._remembered_colour is not None:
+                remembered = self._remembered_colour(self.class_name(field_name, code))
+            known[code] = remembered or tuple(int(c) for c in rgb)
+            changed = True
+        if changed:
+            self.class_colours_changed.emit(field_name)
+
     def hidden_classes(self, field_name: str) -> frozenset[int]:
         return frozenset(self._hidden.get(field_name, set()))
 

@@ -60,9 +60,7 @@ class RegistrationTool(Tool):
     def __init__(self, window, *, tab_with=None) -> None:
         super().__init__(window)
         self.panel = RegistrationPanel()
-        self.dock = self.add_dock(
-            "Registration", "dock_registration", self.panel, tab_with=tab_with
-        )
+        self.dock = self.add_dock("Register", "dock_registration", self.panel, tab_with=tab_with)
         self.result = None
         self.pair: tuple[int, int] | None = None  # (source id, target id) of ``result``
         self._source_cloud = None  # the source's cloud when ``result`` was computed
