@@ -178,21 +178,26 @@ class MainWindow(QMainWindow):
         from app.tools.quality import QualityTool
         from app.tools.registration import RegistrationTool
         from app.tools.semantic import SemanticTool
+        from app.tools.tiled import TiledTool
 
-        # Created in tab order: classify, register, clean, assess, reconstruct.
+        # Created in tab order: classify, register, reconstruct.
         self.semantic_tool = SemanticTool(self, tab_with=self.dock_ransac)
         self.registration_tool = RegistrationTool(self, tab_with=self.dock_ransac)
-        self.denoise_tool = DenoiseTool(self, tab_with=self.dock_ransac)
-        self.quality_tool = QualityTool(self, tab_with=self.dock_ransac)
         self.curtainwall_tool = CurtainWallTool(self, tab_with=self.dock_ransac)
+        # Cleaning, assessing and big-data tools sit with Preprocess, in the left column.
+        self.denoise_tool = DenoiseTool(self, tab_with=self.dock_preprocess)
+        self.quality_tool = QualityTool(self, tab_with=self.dock_preprocess)
+        self.tiled_tool = TiledTool(self, tab_with=self.dock_preprocess)
         self.tools = (
             self.semantic_tool,
             self.registration_tool,
             self.denoise_tool,
             self.quality_tool,
             self.curtainwall_tool,
+            self.tiled_tool,
         )
         self.dock_ransac.raise_()
+        self.dock_preprocess.raise_()
 
     def _build_status_bar(self) -> None:
         bar = self.statusBar()
@@ -498,8 +503,9 @@ class MainWindow(QMainWindow):
         super().showEvent(event)
         if not self._docks_fitted:
             self._docks_fitted = True
-            # Segmentation is the right column's first tool: its tab is the one open.
+            # Segmentation and Preprocess are their columns' first tools: their tabs open.
             self.dock_ransac.raise_()
+            self.dock_preprocess.raise_()
             self._fit_docks()
 
     # drawing ----------------------------------------------------------------------
@@ -686,27 +692,38 @@ class MainWindow(QMainWindow):
         self.give_dock_room(self.dock_risk)
 
     def give_dock_room(self, dock: QDockWidget) -> None:
-        """Let a right-column tool panel (tables, plots, exports) show whole if it can.
+        """Let a tool panel (tables, plots, exports) show whole if it can.
 
-        The legend below keeps at least its own minimum; the dock never shrinks here.
+        It shares its column with the legend (right) or the layer list (left); that dock
+        keeps at least its own minimum, and the tool's dock never shrinks here.
         """
-        if self._closed or not self.dock_legend.isVisible() or not dock.isVisible():
+        if self._closed or not dock.isVisible() or dock.isFloating():
             return
-        if self.dockWidgetArea(dock) != self.dockWidgetArea(self.dock_legend) or dock.isFloating():
+        area = self.dockWidgetArea(dock)
+        partner = next(
+            (
+                other
+                for other in (self.dock_legend, self.dock_layers)
+                if other.isVisible()
+                and not other.isFloating()
+                and self.dockWidgetArea(other) == area
+                and other is not dock
+            ),
+            None,
+        )
+        if partner is None:
             return
-        total = dock.height() + self.dock_legend.height()
+        total = dock.height() + partner.height()
         title = dock.height() - dock.widget().height()
         # The tab bar under the tabified docks is part of neither dock's height.
         need = dock.widget().widget().sizeHint().height() + title
         need += 2 * self.fontMetrics().lineSpacing()
-        legend_need = self.legend_panel.minimumSizeHint().height() + title
-        wanted = min(need, total - legend_need)
+        partner_need = partner.widget().widget().minimumSizeHint().height() + title
+        wanted = min(need, total - partner_need)
         if total > 0 and wanted > dock.height():
-            self.resizeDocks(
-                [dock, self.dock_legend],
-                [wanted, total - wanted],
-                Qt.Orientation.Vertical,
-            )
+            order = [dock, partner]
+            sizes = [wanted, total - wanted]
+            self.resizeDocks(order, sizes, Qt.Orientation.Vertical)
 
     def show_risk_panel(self) -> None:
         self.dock_risk.show()

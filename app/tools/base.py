@@ -5,9 +5,12 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from PySide6.QtCore import QObject, Qt, QTimer
-from PySide6.QtWidgets import QDockWidget, QWidget
+from PySide6.QtWidgets import QComboBox, QDockWidget, QWidget
 
 from app.state import Layer
+
+#: Characters a combo box in a tool panel keeps visible however narrow the dock.
+COMBO_MIN_CHARACTERS = 12
 
 if TYPE_CHECKING:
     from app.main_window import MainWindow
@@ -40,6 +43,13 @@ class Tool(QObject):
         tab_with: QDockWidget | None = None,
         area=Qt.DockWidgetArea.RightDockWidgetArea,
     ) -> QDockWidget:
+        # Long choices ("Auto: coarse-to-fine (no initial guess)") must not set the column's
+        # width: combo boxes shrink with the dock and show the whole text when opened.
+        for combo in panel.findChildren(QComboBox):
+            combo.setSizeAdjustPolicy(
+                QComboBox.SizeAdjustPolicy.AdjustToMinimumContentsLengthWithIcon
+            )
+            combo.setMinimumContentsLength(COMBO_MIN_CHARACTERS)
         dock = self.window._dock(title, name, panel, area)
         if tab_with is not None:
             self.window.tabifyDockWidget(tab_with, dock)
