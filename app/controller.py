@@ -107,6 +107,7 @@ class Controller(QObject):
         self._preview_timer.setInterval(PREVIEW_DEBOUNCE_MS)
         self._preview_timer.timeout.connect(self._start_preview)
         self._shut_down = False
+        self.large_file_hook = None  # issue 8: path -> True when a tiled import took it over
         # (cloud, model, signed, DistanceMap) of the last Compute: a Compute with new
         # thresholds on the same scan and model only regroups the objects.
         self._distance_cache: tuple | None = None
@@ -242,6 +243,8 @@ class Controller(QObject):
                 # stays a scan: it is the common scan format, and a mesh PLY loads its vertices).
                 workers.append(self.load_design_model(path))
                 continue
+            if self.large_file_hook is not None and self.large_file_hook(path):
+                continue  # issue 8: imported as a tiled project instead of a layer
             self.settings.set_last_folder(path.parent)
             workers.append(
                 self._run(

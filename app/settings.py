@@ -134,3 +134,40 @@ class AppSettings:
 
     def set_point_size(self, size: float) -> None:
         self._qsettings.setValue("view/point_size", float(size))
+
+    # tiled projects on Dask (issue 8) -----------------------------------------------
+    def large_file_points(self, default: int = 20_000_000) -> int:
+        """Point count above which opening a file offers a tiled import (default 20M, issue 8)."""
+        try:
+            return max(int(self._qsettings.value("tiles/large_file_points", default)), 1)
+        except (TypeError, ValueError):
+            return default
+
+    def set_large_file_points(self, points: int) -> None:
+        self._qsettings.setValue("tiles/large_file_points", int(points))
+
+    def cluster(self) -> dict:
+        """Where tiled work runs: ``{"mode": "local"|"scheduler", "workers", "scheduler", "tile_size"}``."""
+        text = self._qsettings.value("tiles/cluster", "{}")
+        try:
+            values = json.loads(str(text))
+        except json.JSONDecodeError:
+            values = {}
+        values = values if isinstance(values, dict) else {}
+        mode = values.get("mode") if values.get("mode") in ("local", "scheduler") else "local"
+        try:
+            workers = max(int(values.get("workers", 2)), 1)
+            tile_size = max(float(values.get("tile_size", 50.0)), 0.1)
+        except (TypeError, ValueError):
+            workers, tile_size = 2, 50.0
+        return {
+            "mode": mode,
+            "workers": workers,
+            "scheduler": str(values.get("scheduler", "")),
+            "tile_size": tile_size,
+        }
+
+    def set_cluster(self, values: dict) -> None:
+        current = self.cluster()
+        current.update({k: v for k, v in values.items() if k in current})
+        self._qsettings.setValue("tiles/cluster", json.dumps(current))

@@ -42,6 +42,8 @@ VIEW_DIRECTIONS = {
 #: MSAA samples per pixel (0: off). Measured under Xvfb/llvmpipe at 1600x1000: a
 #: frame of 50k points 63 -> 21 ms, of 1M points 580 -> 280 ms.
 MULTI_SAMPLES = 0
+#: A zoom by the mouse wheel counts as one interaction until the wheel rests this long (ms).
+WHEEL_REST_MS = 250
 
 
 def _render_window(plotter):
@@ -63,9 +65,11 @@ class _ImageView(QLabel):
 
     def mousePressEvent(self, event) -> None:  # noqa: N802 - Qt override
         self._last = event.position().toPoint()
+        self._viewport.begin_interaction()
 
     def mouseReleaseEvent(self, event) -> None:  # noqa: N802
         self._last = None
+        self._viewport.end_interaction()
 
     def mouseMoveEvent(self, event) -> None:  # noqa: N802
         if self._last is None:
@@ -80,6 +84,7 @@ class _ImageView(QLabel):
 
     def wheelEvent(self, event) -> None:  # noqa: N802
         steps = event.angleDelta().y() / 120.0
+        self._viewport.wheel_interaction()
         self._viewport.zoom(1.15**steps)
 
     def resizeEvent(self, event) -> None:  # noqa: N802
@@ -94,6 +99,10 @@ class Viewport(QWidget):
     """
 
     rendered = Signal()
+    #: The user started / stopped moving the camera (mouse drag or wheel; both backends).
+    #: A level-of-detail view swaps to its coarse point set in between (issue 8).
+    interaction_started = Signal()
+    interaction_ended = Signal()
 
     def __init__(self, parent: QWidget | None = None, *, off_screen: bool | None = None) -> None:
         super().__init__(parent)
@@ -147,6 +156,14 @@ class Viewport(QWidget):
         self._fly_timer = QTimer(self)
         self._fly_timer.setInterval(max(FLY_DURATION_MS // FLY_STEPS, 1))
         self._fly_timer.timeout.connect(self._fly_step)
+        self._interacting = False
+        # Wheel steps have no release: the interaction ends when the wheel rests this long.
+        self._wheel_timer = QTimer(self)
+        self._wheel_timer.setSingleShot(True)
+        self._wheel_timer.setInterval(WHEEL_REST_MS)
+        self._wheel_timer.timeout.connect(self.end_interaction)
+        if self._interactor is not None:
+            self._interactor.installEventFilter(self)
         self._style_scene()
 
     def _style_scene(self) -> None:
@@ -663,6 +680,72 @@ class Viewport(QWidget):
     def highlighted_count(self) -> int:
         return self.n_points_shown(HIGHLIGHT_KEY)
 
+    # interaction (level of detail, issue 8) -------------------------------------------
+    def eventFilter(self, watched, event) -> bool:  # noqa: N802 - Qt override
+        """Mouse presses, releases and wheel steps on the QtInteractor mark interactions."""
+        from PySide6.QtCore import QEvent
+
+        if watched is self._interactor and not self._closed:
+            kind = event.type()
+            if kind == QEvent.Type.MouseButtonPress:
+                self.begin_interaction()
+            elif kind == QEvent.Type.MouseButtonRelease:
+                self.end_interaction()
+            elif kind == QEvent.Type.Wheel:
+                self.wheel_interaction()
+        return super().eventFilter(watched, event)
+
+    @property
+    def is_interacting(self) -> bool:
+        return self._interacting
+
+    def begin_interaction(self) -> None:
+        """The camera starts to move: ``interaction_started`` (once per interaction)."""
+        if self._closed or self._interacting:
+            return
+        self._interacting = True
+        self.interaction_started.emit()
+
+    def end_interaction(self) -> None:
+        """The camera came to rest: ``interaction_ended``."""
+        self._wheel_timer.stop()
+        if self._closed or not self._interacting:
+            return
+        self._interacting = False
+        self.interaction_ended.emit()
+
+    def wheel_interaction(self) -> None:
+        """A wheel step: an interaction that ends when the wheel rests (:data:`WHEEL_REST_MS`)."""
+        self.begin_interaction()
+        self._wheel_timer.start()
+
+    def render_size(self) -> tuple[int, int]:
+        """Width and height (pixels) of the rendered image."""
+        size = tuple(int(v) for v in _render_window(self.plotter).GetSize())
+        if self._image_view is not None or min(size) < 2:
+            view = self._image_view if self._image_view is not None else self
+            ratio = view.devicePixelRatioF()
+            size = (int(view.width() * ratio), int(view.height() * ratio))
+        return max(size[0], 1), max(size[1], 1)
+
+    def camera_view(self) -> dict:
+        """The camera as a level-of-detail selection needs it (local coordinates).
+
+        ``position`` (3,), ``planes`` (4, 4) side planes of the view frustum with
+        inward normals (near and far are left out: VTK fits them to what is drawn,
+        which would cull what is not drawn yet), ``pixel_angle`` (radians per pixel).
+        """
+        camera = self._camera()
+        width, height = self.render_size()
+        planes = [0.0] * 24
+        camera.GetFrustumPlanes(width / height, planes)
+        angle = np.radians(max(camera.GetViewAngle(), 1e-3))
+        return {
+            "position": np.array(camera.GetPosition(), dtype=np.float64),
+            "planes": np.asarray(planes, dtype=np.float64).reshape(6, 4)[:4].copy(),
+            "pixel_angle": float(2.0 * np.tan(angle / 2.0) / height),
+        }
+
     # rendering --------------------------------------------------------------------
     def request_render(self) -> None:
         """Render soon (coalesced): many changes in one event-loop turn render once."""
@@ -781,6 +864,7 @@ class Viewport(QWidget):
         self._closed = True
         self._render_timer.stop()
         self._fly_timer.stop()
+        self._wheel_timer.stop()
         self._fly_steps = []
         self._entries.clear()
         self._meshes.clear()

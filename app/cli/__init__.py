@@ -56,6 +56,9 @@ from app.cli.scan_commands import (
     summarise_info,
     summarise_preprocess,
 )
+from app.cli.scenes_command import add_scenes_parser
+from app.cli.semantic_command import add_semantic_parser
+from app.cli.tiles_command import add_import_parser, add_tiled_options
 from processing.units import UNITS_PER_METRE
 
 __all__ = ["COMMANDS", "build_parser", "main"]
@@ -93,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="voxel downsampling -> outlier removal -> Gaussian smoothing",
         description="Runs the steps given, in the order voxel -> SOR -> smooth (PAPERS.md §1).",
     )
-    pre.add_argument("file", metavar="FILE")
+    pre.add_argument("file", metavar="FILE", nargs="?", help="scan file (or --store DIR)")
     pre.add_argument("--voxel", type=positive_float, metavar="V", help="voxel edge (scene units)")
     pre.add_argument(
         "--sor",
@@ -105,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--smooth", type=positive_float, metavar="SIGMA", help="Gaussian smoothing sigma"
     )
     pre.add_argument("--out", required=True, metavar="OUT", help="output scan file")
+    add_tiled_options(pre)
     pre.set_defaults(run=run_preprocess, summary=summarise_preprocess)
 
     planes = commands.add_parser(
@@ -241,7 +245,7 @@ def build_parser() -> argparse.ArgumentParser:
         "file or a reference scan; PAPERS.md §3), counts the safe/caution/danger bands and "
         "lists the objects standing off the design, highest risk first.",
     )
-    distance.add_argument("scan", metavar="SCAN")
+    distance.add_argument("scan", metavar="SCAN", nargs="?", help="scan file (or --store DIR)")
     distance.add_argument("model", metavar="MODEL", help="mesh (obj, stl, ply, gltf), IFC or scan")
     distance.add_argument(
         "--signed", action="store_true", help="signed distances (positive outside the model)"
@@ -267,12 +271,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     distance.add_argument("--objects", metavar="CSV", help="object table as CSV")
     distance.add_argument("--report", metavar="HTML", help="self-contained HTML report")
+    add_tiled_options(distance)
     distance.set_defaults(run=run_distance, summary=summarise_distance)
     add_bench_registration_parser(commands, common)
     add_register_parser(commands, common)
     add_curtainwall_parser(commands, common)
     add_denoise_parser(commands, common)
     add_quality_parser(commands, common)
+    add_import_parser(commands, common)
+    add_scenes_parser(commands, common)
+    add_semantic_parser(commands, common)
     return parser
 
 

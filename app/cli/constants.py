@@ -14,6 +14,10 @@ COMMANDS = (
     "make-facade",
     "denoise",
     "quality",
+    "make-scenes",
+    "classify",
+    "train",
+    "import",
 )
 
 EXIT_OK = 0

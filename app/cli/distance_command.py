@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from app.cli.arguments import UsageError
 from app.cli.output import format_number
 from app.cli.steps import check_folder, check_output, field_values, read_input
 
@@ -36,10 +37,15 @@ def read_reference(path: str, current_shift: np.ndarray):
 
 
 def run_distance(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.tiles_command import run_distance_tiled, wants_tiled
     from processing.distance import DistanceParams, compute_distance_map
     from processing.models import DesignModel
     from processing.risk import ObjectParams, RiskThresholds, classify_bands, find_risk_objects
 
+    if wants_tiled(args):
+        return run_distance_tiled(args)
+    if args.scan is None:
+        raise UsageError("give a scan file or --store DIR.")
     # Validate every parameter and output before the (possibly long) reads.
     thresholds = RiskThresholds(*args.thresholds)
     distance_params = DistanceParams(signed=args.signed, max_distance=args.max_distance)

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from app.cli.arguments import UsageError
 from app.cli.steps import (
     check_output,
     class_histogram,
@@ -68,6 +69,7 @@ def summarise_info(result: dict[str, Any]) -> str:
 
 # --- preprocess ------------------------------------------------------------------------------
 def run_preprocess(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.tiles_command import run_preprocess_tiled, wants_tiled
     from processing.io import write_scan
     from processing.preprocess import (
         OutlierParams,
@@ -78,6 +80,10 @@ def run_preprocess(args: argparse.Namespace) -> dict[str, Any]:
         voxel_downsample,
     )
 
+    if wants_tiled(args):
+        return run_preprocess_tiled(args)
+    if args.file is None:
+        raise UsageError("give a scan file or --store DIR.")
     # Validate every parameter before the (possibly long) read.
     voxel = VoxelParams(args.voxel) if args.voxel is not None else None
     sor = OutlierParams(k=args.sor[0], alpha=args.sor[1]) if args.sor is not None else None

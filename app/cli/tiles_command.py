@@ -1,0 +1,308 @@
+"""Tiled processing on the command line: ``import`` into a tile store, and the
+``--store`` / ``--workers`` / ``--scheduler`` options of ``preprocess`` and ``distance``.
+
+::
+
+    buildscan import campaign_*.laz --store site.zarr --tile 50
+    buildscan preprocess --store site.zarr --sor 20,2 --workers 2 --out clean.laz
+    buildscan distance --store site.zarr design.obj --scheduler tcp://host:8786 --out dist.laz
+
+A tiled run gives the same points as the untiled one (PAPERS.md §1 distributed
+part; see :mod:`processing.parallel`). A tile that fails twice is listed in
+``failed_tiles`` and left out of the output; the other tiles are written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from app.cli.arguments import UsageError, positive_float, positive_int
+
+#: Default tile edge of the CLI (scene units, metres): see processing.store.ImportParams.
+DEFAULT_TILE = 50.0
+
+
+def add_tiled_options(parser: argparse.ArgumentParser) -> None:
+    """``--store`` / ``--workers`` / ``--scheduler`` / ``--tile`` on an existing subcommand."""
+    group = parser.add_argument_group("tiled processing (Dask)")
+    group.add_argument(
+        "--store", metavar="DIR", help="tile store made by 'import', in place of the scan file"
+    )
+    where = group.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers", type=positive_int, metavar="N", help="run tiled on N local worker processes"
+    )
+    where.add_argument(
+        "--scheduler", metavar="ADDRESS", help="run tiled on a Dask scheduler (tcp://host:8786)"
+    )
+    group.add_argument(
+        "--tile",
+        type=positive_float,
+        metavar="SIZE",
+        help=f"tile edge when a scan file is tiled on the fly (default {DEFAULT_TILE:g})",
+    )
+
+
+def wants_tiled(args: argparse.Namespace) -> bool:
+    return any(getattr(args, name, None) is not None for name in ("store", "workers", "scheduler"))
+
+
+def add_import_parser(commands, common: argparse.ArgumentParser) -> None:
+    parser = commands.add_parser(
+        "import",
+        parents=[common],
+        help="import LAS/LAZ/E57 files into a tile store for tiled processing",
+        description="Streams the files chunk by chunk into a Zarr tile store (XY tiles with a "
+        "spatial index), so campaigns larger than memory can be processed tile by tile.",
+    )
+    parser.add_argument("files", nargs="+", metavar="FILE", help="LAS, LAZ or E57 files")
+    parser.add_argument("--store", required=True, metavar="DIR", help="the store to create")
+    parser.add_argument(
+        "--tile",
+        type=positive_float,
+        default=DEFAULT_TILE,
+        metavar="SIZE",
+        help=f"tile edge in scene units (default {DEFAULT_TILE:g})",
+    )
+    parser.add_argument(
+        "--chunk",
+        type=positive_int,
+        default=1_000_000,
+        metavar="N",
+        help="points decoded at a time (bounds the memory; default 1000000)",
+    )
+    parser.set_defaults(run=run_import, summary=summarise_import)
+
+
+def _check_store_target(path: str) -> Path:
+    from processing.errors import ScanWriteError
+
+    target = Path(path)
+    if not target.parent.is_dir():
+        raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
+    return target
+
+
+def run_import(args: argparse.Namespace) -> dict[str, Any]:
+    from processing.store import ImportParams, import_scans
+
+    params = ImportParams(tile_size=args.tile, chunk_points=args.chunk)
+    target = _check_store_target(args.store)
+    result = import_scans(args.files, target, params)
+    store = result.store
+    lo, hi = store.global_bounds()
+    return {
+        "files": [str(Path(f)) for f in args.files],
+        "store": str(target),
+        "points": result.n_points,
+        "tiles": result.n_tiles,
+        "tile_size": params.tile_size,
+        "grid": list(store.grid.shape),
+        "bounds": {"min": lo, "max": hi},
+        "shift": store.shift,
+        "fields": store.field_names,
+        "seconds": result.seconds,
+    }
+
+
+def summarise_import(result: dict[str, Any]) -> str:
+    return (
+        f"imported {result['points']:,} points from {len(result['files'])} file(s) into "
+        f"{result['tiles']} tiles of {result['tile_size']:g} ({result['grid'][0]} x "
+        f"{result['grid'][1]} grid) in {result['store']} ({result['seconds']:.2f} s)"
+    )
+
+
+# --- running tiled ----------------------------------------------------------------------------
+def _cluster_spec(args: argparse.Namespace):
+    from processing.parallel import ClusterSpec
+
+    if args.scheduler is not None:
+        return ClusterSpec(scheduler=args.scheduler)
+    return ClusterSpec(workers=args.workers or 2)
+
+
+@contextlib.contextmanager
+def _input_store(args: argparse.Namespace, file_arg: str):
+    """The store to process: ``--store``, or the scan file tiled into a temporary one."""
+    from processing.store import ImportParams, TileStore, import_scans
+
+    path = getattr(args, file_arg)
+    if args.store is not None and path is not None:
+        raise UsageError(f"give either a scan file ({path}) or --store, not both.")
+    if args.store is not None:
+        yield TileStore.open(args.store), 0.0
+        return
+    if path is None:
+        raise UsageError("give a scan file or --store DIR.")
+    params = ImportParams(tile_size=args.tile or DEFAULT_TILE)
+    with tempfile.TemporaryDirectory(prefix="buildscan-tiles-") as folder:
+        start = time.perf_counter()
+        imported = import_scans([path], Path(folder) / "store", params)
+        yield imported.store, time.perf_counter() - start
+
+
+def _write_store(store, out: str) -> Path:
+    """LAS/LAZ streamed tile by tile; other formats need the whole cloud in memory."""
+    from processing.store import export_las
+
+    target = Path(out)
+    if target.suffix.lower() in (".las", ".laz"):
+        return export_las(store, target)
+    from processing.io import write_scan
+
+    return write_scan(store.read_all(), target)
+
+
+def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.steps import check_output
+    from processing.parallel import TileCluster, preprocess_store
+    from processing.preprocess import OutlierParams, SmoothingParams, VoxelParams
+
+    voxel = VoxelParams(args.voxel) if args.voxel is not None else None
+    sor = OutlierParams(k=args.sor[0], alpha=args.sor[1]) if args.sor is not None else None
+    smooth = SmoothingParams(sigma=args.smooth) if args.smooth is not None else None
+    check_output(args.out)
+    total_start = time.perf_counter()
+    with (
+        _input_store(args, "file") as (store, import_seconds),
+        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
+        TileCluster(_cluster_spec(args)) as cluster,
+    ):
+        cluster_info = cluster.describe()
+        output = preprocess_store(
+            cluster, store, Path(scratch) / "out", voxel=voxel, sor=sor, smooth=smooth
+        )
+        start = time.perf_counter()
+        out = _write_store(output.store, args.out)
+        write_seconds = time.perf_counter() - start
+        n_tiles = len(store.tile_ids)
+    return {
+        "file": str(Path(args.file or args.store)),
+        "store": args.store,
+        "points_in": output.points_in,
+        "points_out": output.points_out,
+        "steps": output.steps,
+        "tiles": n_tiles,
+        "failed_tiles": output.failed,
+        "cluster": cluster_info.status_text(),
+        "workers": cluster_info.workers,
+        "read_seconds": import_seconds,
+        "process_seconds": output.seconds,
+        "write_seconds": write_seconds,
+        "seconds": time.perf_counter() - total_start,
+        "out": str(out),
+    }
+
+
+def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
+    import numpy as np
+
+    from app.cli.distance_command import read_reference
+    from app.cli.steps import check_output
+    from processing.distance import DistanceMap, DistanceParams
+    from processing.models import DesignModel
+    from processing.parallel import TileCluster, distance_store
+    from processing.risk import (
+        ObjectParams,
+        RiskThresholds,
+        band_counts,
+        classify_bands,
+        find_risk_objects,
+    )
+
+    thresholds = RiskThresholds(*args.thresholds)
+    params = DistanceParams(signed=args.signed, max_distance=args.max_distance)
+    if args.out is not None:
+        check_output(args.out)
+    if args.objects is not None or args.report is not None:
+        raise UsageError("--objects and --report need the untiled run (objects are global).")
+    total_start = time.perf_counter()
+    with (
+        _input_store(args, "scan") as (store, import_seconds),
+        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
+        TileCluster(_cluster_spec(args)) as cluster,
+    ):
+        if args.labels is not None and args.labels not in store.fields:
+            raise UsageError(f"the store has no field '{args.labels}'.")
+        reference = read_reference(args.model, store.shift)
+        cluster_info = cluster.describe()
+        tiled = distance_store(cluster, store, reference, params, Path(scratch) / "out")
+        result_store = tiled.store
+        n_points = result_store.n_points
+        # Objects are connected groups over the whole scan: computed here when it fits.
+        objects: list[dict] = []
+        bands: dict[str, int] = {}
+        if n_points <= _OBJECTS_LIMIT:
+            cloud = result_store.read_all()
+            distances = np.asarray(cloud.fields["distance"])
+            nearest = np.asarray(cloud.fields["nearest_element"])
+            distance_map = DistanceMap(distances, nearest, params.signed)
+            base = cloud.without_field("distance").without_field("nearest_element")
+            model = reference if isinstance(reference, DesignModel) else None
+            analysis = find_risk_objects(
+                base,
+                distance_map,
+                thresholds,
+                ObjectParams(min_distance=thresholds.caution, label_field=args.labels),
+                model=model,
+            )
+            bands = analysis.bands
+            objects = [item.to_row() for item in analysis.objects]
+        else:
+            for tid in result_store.tile_ids:
+                values = result_store.read_arrays(tid, ["distance"])[1]["distance"]
+                for name, count in band_counts(classify_bands(values, thresholds)).items():
+                    bands[name] = bands.get(name, 0) + count
+        out = None
+        if args.out is not None:
+            out = _write_store(_with_bands(result_store, thresholds, scratch), args.out)
+    result: dict[str, Any] = {
+        "scan": str(Path(args.scan or args.store)),
+        "store": args.store,
+        "model": str(Path(args.model)),
+    }
+    result.update(tiled.summary)
+    result.update(
+        {
+            "signed": tiled.signed,
+            "points": n_points,
+            "thresholds": {"caution": thresholds.caution, "danger": thresholds.danger},
+            "bands": bands,
+            "objects": objects,
+            "tiles": len(store.tile_ids),
+            "failed_tiles": tiled.failed,
+            "cluster": cluster_info.status_text(),
+            "workers": cluster_info.workers,
+            "read_seconds": import_seconds,
+            "distance_seconds": tiled.seconds,
+            "seconds": time.perf_counter() - total_start,
+        }
+    )
+    if out is not None:
+        result["out"] = str(out)
+    return result
+
+
+#: Most points for which the tiled distance command also finds risk objects in memory.
+_OBJECTS_LIMIT = 20_000_000
+
+
+def _with_bands(store, thresholds, scratch: str):
+    """The distance store with 'risk_band' added and 'nearest_element' dropped, tile by tile."""
+    from processing.risk import classify_bands
+    from processing.store import StoreWriter
+
+    writer = StoreWriter.create(Path(scratch) / "bands")
+    written = {}
+    for tid in store.tile_ids:
+        cloud = store.read_tile(tid)
+        bands = classify_bands(cloud.fields["distance"], thresholds)
+        cloud = cloud.without_field("nearest_element").with_field("risk_band", bands)
+        written[tid] = writer.write_tile(tid, cloud, store.point_ids(tid))
+    return writer.finish(written, store, store.name)

@@ -1,0 +1,829 @@
+"""Tiled processing on Dask distributed: per-tile tasks, progress, cancel, failed tiles.
+
+PAPERS.md §1 (distributed part) spreads a large survey's work over nodes with
+load balancing and reports an "effective computation" ratio of about 0.8.
+BuildScan uses an existing engine for this, Dask distributed, never a
+home-made scheduler: a ``LocalCluster`` on this machine by default (one
+process per worker, one thread each), or any scheduler the user names
+(``tcp://host:8786``), which is how a real cluster is used. Dask's work
+stealing does the load balancing; its ``retries`` re-runs a failed tile once,
+and a tile that fails again is reported by id while the others complete.
+
+Each operation reads its tiles (plus halo) from a
+:class:`~processing.store.TileStore` on the workers and writes its output
+tiles to a new store, so only small summaries travel back to the client and
+the main process's memory stays flat whatever the campaign's size. Workers
+and client must share the store's file system (always true for a
+LocalCluster).
+
+Examples
+--------
+>>> parallel_efficiency(10.0, 6.25, 2)
+0.8
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import shutil
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from processing.cloud import PointCloud
+from processing.errors import BuildScanError, InvalidParameterError, OperationCancelled
+from processing.preprocess import OutlierParams, SmoothingParams, VoxelParams
+from processing.progress import CancelFlag, ProgressCallback, check_cancel, report, sub_progress
+from processing.store import StoreWriter, TileStore
+from processing.tiles import (
+    TileId,
+    combine_moments,
+    knn_mean_distance,
+    moments,
+    sor_keep,
+    sor_threshold,
+    voxel_halo,
+    voxel_tile,
+)
+
+#: Seconds between two looks at the futures (and at the cancel flag): Cancel
+#: answers within this, and polling a few hundred futures costs microseconds.
+_POLL_SECONDS = 0.05
+
+
+class ClusterError(BuildScanError):
+    """The Dask cluster could not be started or reached."""
+
+
+@dataclass(frozen=True)
+class ClusterSpec:
+    """Where tiled work runs.
+
+    Parameters
+    ----------
+    workers
+        Worker processes of the local cluster, >= 1 (ignored with
+        ``scheduler``). Default 2: this machine's cores.
+    scheduler
+        Address of a running Dask scheduler, e.g. ``"tcp://host:8786"``; None
+        (default) starts a ``LocalCluster``.
+    threads_per_worker
+        Threads of each local worker, >= 1. Default 1: the tile kernels are
+        single-threaded NumPy/SciPy, so one process per core scales best.
+    memory_limit
+        Per-worker memory limit of the local cluster, Dask's syntax
+        ("auto" = the machine's memory shared out, "4GB", ...).
+    pin_cores
+        Pin local worker i to CPU core i (mod the cores): then 1 worker really
+        is one core, as a fair parallel-efficiency measurement needs.
+    """
+
+    workers: int = 2
+    scheduler: str | None = None
+    threads_per_worker: int = 1
+    memory_limit: str = "auto"
+    pin_cores: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("workers", "threads_per_worker"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or int(value) != value or value < 1:
+                raise InvalidParameterError(f"{name.replace('_', ' ')} must be >= 1, got {value}.")
+            object.__setattr__(self, name, int(value))
+        if self.scheduler is not None:
+            address = str(self.scheduler).strip()
+            if "://" not in address:
+                address = f"tcp://{address}"
+            if not address.split("://", 1)[1]:
+                raise InvalidParameterError(f"'{self.scheduler}' is not a scheduler address.")
+            object.__setattr__(self, "scheduler", address)
+
+
+@dataclass(frozen=True)
+class ClusterInfo:
+    """What the status bar shows about the cluster in use."""
+
+    address: str
+    workers: int
+    threads: int
+    memory_bytes: int
+    local: bool
+
+    def status_text(self) -> str:
+        where = "local" if self.local else self.address
+        return (
+            f"Dask {where}: {self.workers} worker{'s' if self.workers != 1 else ''}, "
+            f"{self.threads} thread{'s' if self.threads != 1 else ''}, "
+            f"{self.memory_bytes / 1e9:.1f} GB"
+        )
+
+
+def _pin_to_core(dask_worker=None) -> int:
+    """Pin every thread of this worker process to one core chosen by the worker's name."""
+    cores = sorted(os.sched_getaffinity(0))
+    try:
+        index = int(dask_worker.name)
+    except (TypeError, ValueError, AttributeError):
+        index = os.getpid()
+    core = cores[index % len(cores)]
+    for task in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):  # a thread that just ended
+            os.sched_setaffinity(int(task), {core})
+    return core
+
+
+class TileCluster:
+    """A Dask client (and local cluster) for tiled work; a context manager.
+
+    Parameters
+    ----------
+    spec
+        Local workers or a scheduler address.
+
+    Raises
+    ------
+    ClusterError
+        The scheduler cannot be reached, or the local cluster fails to start.
+    """
+
+    def __init__(self, spec: ClusterSpec = ClusterSpec()) -> None:
+        from distributed import Client, LocalCluster
+
+        self.spec = spec
+        self._cluster = None
+        self.client = None
+        try:
+            if spec.scheduler is not None:
+                self.client = Client(spec.scheduler, timeout="10s", set_as_default=False)
+            else:
+                self._cluster = LocalCluster(
+                    n_workers=spec.workers,
+                    threads_per_worker=spec.threads_per_worker,
+                    processes=True,
+                    memory_limit=spec.memory_limit,
+                    dashboard_address=None,
+                    # No dashboard; its bare HTTP server (metrics) on a free port, so
+                    # two clusters on one machine never fight over 8787.
+                    scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                    silence_logs=logging.ERROR,
+                )
+                self.client = Client(self._cluster, set_as_default=False)
+                if spec.pin_cores:
+                    self.client.run(_pin_to_core)
+        except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, Dask's own
+            self.close()
+            where = spec.scheduler or f"a local cluster of {spec.workers} workers"
+            raise ClusterError(f"Cannot start or reach {where}: {exc}") from exc
+
+    def __enter__(self) -> TileCluster:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close the client and the local cluster; safe to call twice."""
+        client, cluster = self.client, self._cluster
+        self.client, self._cluster = None, None
+        if client is not None:
+            # Closing a connection to a scheduler that is already gone.
+            with contextlib.suppress(Exception):
+                client.close()
+        if cluster is not None:
+            with contextlib.suppress(Exception):  # workers already gone
+                cluster.close()
+
+    @property
+    def n_workers(self) -> int:
+        return len(self._require().scheduler_info(n_workers=-1)["workers"])
+
+    def _require(self):
+        if self.client is None:
+            raise ClusterError("The cluster has been closed.")
+        return self.client
+
+    def describe(self) -> ClusterInfo:
+        """Workers, threads and memory, for a status bar."""
+        info = self._require().scheduler_info(n_workers=-1)
+        workers = info.get("workers", {})
+        return ClusterInfo(
+            address=str(info.get("address", "")),
+            workers=len(workers),
+            threads=sum(int(w.get("nthreads", 0)) for w in workers.values()),
+            memory_bytes=sum(int(w.get("memory_limit", 0) or 0) for w in workers.values()),
+            local=self._cluster is not None,
+        )
+
+    def worker_pids(self) -> dict[str, int]:
+        """Worker address -> process id (tests kill one to check rescheduling)."""
+        return self._require().run(os.getpid)
+
+
+def parallel_efficiency(t1: float, tn: float, n: int) -> float:
+    """``T1 / (n · Tn)``: PAPERS.md §1's "effective computation" (0.8 reported).
+
+    Parameters
+    ----------
+    t1
+        Seconds on one worker, > 0.
+    tn
+        Seconds on ``n`` workers, > 0.
+    n
+        Workers, >= 1.
+    """
+    if not (t1 > 0 and tn > 0) or int(n) < 1:
+        raise InvalidParameterError(
+            f"Efficiency needs positive times and n >= 1, got {t1}, {tn}, {n}."
+        )
+    return float(t1) / (int(n) * float(tn))
+
+
+# --------------------------------------------------------------------------------------
+# generic map over tiles
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TileRun:
+    """Outcome of one map over tiles.
+
+    Attributes
+    ----------
+    results
+        Tile id -> the task's return value, for the tiles that succeeded.
+    failed
+        Tile id -> error message, for the tiles that failed after the retry.
+    seconds
+        Wall-clock time of the map.
+    n_workers
+        Workers in the cluster when the map started.
+    """
+
+    results: dict[TileId, Any]
+    failed: dict[TileId, str]
+    seconds: float
+    n_workers: int
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def map_tiles(
+    cluster: TileCluster,
+    store: TileStore,
+    func: Callable[..., Any],
+    tile_ids: Sequence[TileId] | None = None,
+    *,
+    args: tuple = (),
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+    retries: int = 1,
+    label: str = "tiles",
+) -> TileRun:
+    """Run ``func(store, tile_id, *args)`` for every tile on the cluster.
+
+    The generic task layer under every tiled operation (classification and
+    denoise features use it the same way). ``func`` must be importable on
+    the workers (a module-level function) and return something picklable.
+
+    Parameters
+    ----------
+    cluster
+        The cluster to run on.
+    store
+        The input store (sent to workers as its path).
+    func
+        The per-tile task.
+    tile_ids
+        Tiles to process (default: every tile of ``store``).
+    args
+        Extra arguments (Dask futures, e.g. a scattered reference, are fine).
+    progress
+        Called with (tiles done / tiles, "tile ID done (i of n)").
+    cancel
+        Polled every 0.05 s; when true the futures are cancelled and
+        :class:`~processing.errors.OperationCancelled` is raised.
+    retries
+        Automatic re-runs of a failed tile (Dask ``retries``), default 1.
+    label
+        Task-name prefix shown in Dask's dashboard.
+
+    Returns
+    -------
+    TileRun
+        Per-tile results and the failed tiles with their error.
+    """
+    client = cluster._require()
+    ids = list(store.tile_ids if tile_ids is None else tile_ids)
+    started = time.perf_counter()
+    n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
+    token = uuid.uuid4().hex[:8]
+    futures = {
+        client.submit(
+            func, store, tid, *args, key=f"{label}-{tid}-{token}", retries=retries, pure=False
+        ): tid
+        for tid in ids
+    }
+    results: dict[TileId, Any] = {}
+    failed: dict[TileId, str] = {}
+    pending = set(futures)
+    report(progress, 0.0, f"{len(ids)} tiles submitted to {n_workers} workers")
+    try:
+        while pending:
+            if cancel is not None and cancel():
+                client.cancel(list(pending))
+                raise OperationCancelled()
+            done = {future for future in pending if future.done()}
+            if not done:
+                time.sleep(_POLL_SECONDS)
+                continue
+            pending -= done
+            for future in done:
+                tid = futures[future]
+                if future.status == "finished":
+                    results[tid] = future.result()
+                else:
+                    error = future.exception()
+                    failed[tid] = f"{type(error).__name__}: {error}"
+                finished = len(results) + len(failed)
+                report(
+                    progress,
+                    finished / max(len(ids), 1),
+                    f"tile {tid} {'done' if tid in results else 'failed'} ({finished} of {len(ids)})",
+                )
+    finally:
+        for future in futures:
+            future.release()
+    return TileRun(
+        results=results,
+        failed=failed,
+        seconds=time.perf_counter() - started,
+        n_workers=n_workers,
+    )
+
+
+# --------------------------------------------------------------------------------------
+# tile tasks (module level: Dask imports them by name on the workers)
+# --------------------------------------------------------------------------------------
+def _voxel_task(store: TileStore, tile_id: TileId, params: VoxelParams, out: str) -> dict:
+    cloud, core, ids = store.read_with_halo(tile_id, voxel_halo(params))
+    reduced, first = voxel_tile(cloud, core, params, store.bounds[0])
+    written = StoreWriter(out).write_tile(tile_id, reduced, ids[first])
+    written["points_in"] = int(core.sum())
+    return written
+
+
+def _sor_halo_guess(store: TileStore, tile_id: TileId, params: OutlierParams) -> float:
+    """A first halo from the tile's plan density: three times the radius holding k points.
+
+    Cheap (no KD-tree); where it is too narrow (walls seen from above are
+    denser than the ground) the verification widens it for the points concerned.
+    """
+    info = store.tiles[tile_id]
+    extent = np.maximum(info.hi[:2] - info.lo[:2], store.grid.tile_size * 1e-3)
+    radius = np.sqrt(params.k * float(np.prod(extent)) / (np.pi * max(info.count, 1)))
+    return float(min(3.0 * radius, store.grid.tile_size))
+
+
+def _sor_measure_task(
+    store: TileStore, tile_id: TileId, params: OutlierParams, halo: float | None, scratch: str
+) -> dict:
+    """First pass: exact mean k-NN distances of the tile's points, saved for the second."""
+    halo = _sor_halo_guess(store, tile_id, params) if halo is None else float(halo)
+    box = store.grid.tile_box(tile_id)
+    lo, hi = store.bounds
+    # Beyond one tile edge of halo (the 3 x 3 neighbourhood) a point's k-th
+    # neighbour is so far that it is an outlier whatever d̄ and σ are: its
+    # value stays an upper bound (real points, possibly not the nearest) rather
+    # than one worker reading the whole campaign for it.
+    widest = min(float(max(hi[0] - lo[0], hi[1] - lo[1])), store.grid.tile_size) + 1e-9
+    cloud, core, _ = store.read_with_halo(tile_id, halo, fields=[])
+    measured = knn_mean_distance(cloud.points, core, params, box, halo)
+    mean_distance = measured.mean_distance.copy()
+    kth = measured.kth_distance.copy()
+    unverified = ~measured.verified
+    rounds = 1
+    while unverified.any() and halo < widest:
+        rounds += 1
+        # The k-th distance found bounds the true one: a halo that wide verifies
+        # them all. Only those points are measured again, against the wider read.
+        halo = float(kth[unverified].max()) * 1.001 + 1e-9
+        halo = widest if not np.isfinite(halo) else min(max(halo, 0.0), widest)
+        cloud, core, _ = store.read_with_halo(tile_id, halo, fields=[])
+        again = core.copy()
+        again[np.flatnonzero(core)[~unverified]] = False
+        measured = knn_mean_distance(cloud.points, again, params, box, halo)
+        positions = np.flatnonzero(unverified)
+        mean_distance[positions] = measured.mean_distance
+        kth[positions] = measured.kth_distance
+        unverified[positions] = ~measured.verified
+    np.save(Path(scratch) / f"{tile_id}.npy", mean_distance)
+    return {
+        "moments": moments(mean_distance),
+        "halo": halo,
+        "rounds": rounds,
+        "points": int(core.sum()),
+        "unverified": int(unverified.sum()),
+    }
+
+
+def _sor_filter_task(
+    store: TileStore,
+    tile_id: TileId,
+    threshold: tuple[float, float],
+    two_sided: bool,
+    scratch: str,
+    out: str,
+) -> dict:
+    """Second pass: keep the points inside the global threshold."""
+    points, values, ids = store.read_arrays(tile_id, with_ids=True)
+    order = np.argsort(ids, kind="stable")  # the first pass measured in point_id order
+    mean_distance = np.load(Path(scratch) / f"{tile_id}.npy")
+    keep = sor_keep(mean_distance, threshold, two_sided)
+    index = order[keep]
+    cloud = store._cloud(points[index], {k: v[index] for k, v in values.items()}, tile_id)
+    written = StoreWriter(out).write_tile(tile_id, cloud, ids[index])
+    written["points_in"] = len(points)
+    return written
+
+
+def _smooth_task(
+    store: TileStore, tile_id: TileId, params: SmoothingParams, label: str | None, out: str
+) -> dict:
+    from processing.preprocess import smooth_gaussian
+
+    # Neighbours farther than the radius carry no weight: a halo of one radius is exact.
+    cloud, core, ids = store.read_with_halo(tile_id, params.radius * 1.001)
+    labels = cloud.fields[label] if label else None
+    smoothed = smooth_gaussian(cloud, params, labels=labels).select(np.flatnonzero(core))
+    written = StoreWriter(out).write_tile(tile_id, smoothed, ids[core])
+    written["points_in"] = int(core.sum())
+    return written
+
+
+def _distance_task(store: TileStore, tile_id: TileId, reference, params, out: str) -> dict:
+    from processing.distance import compute_distance_map
+    from processing.tiles import box_mask
+
+    cloud = store.read_tile(tile_id)
+    ids = store.point_ids(tile_id)
+    if isinstance(reference, PointCloud) and params.max_distance is not None:
+        # Beyond max_distance every distance is inf anyway: the tile needs only
+        # the reference within that halo of its points.
+        local = reference.with_shift(store.shift)
+        lo, hi = cloud.bounds()
+        box = (lo[0], lo[1], np.nextafter(hi[0], np.inf), np.nextafter(hi[1], np.inf))
+        reference = local.select(np.flatnonzero(box_mask(local.points, box, params.max_distance)))
+    if isinstance(reference, PointCloud) and len(reference) == 0:
+        distance = np.full(len(cloud), np.inf)
+        nearest = np.full(len(cloud), -1, dtype=np.int32)
+    else:
+        result = compute_distance_map(cloud, reference, params)
+        distance, nearest = np.asarray(result.distance), np.asarray(result.nearest_element)
+    written_cloud = cloud.with_field("distance", distance).with_field("nearest_element", nearest)
+    written = StoreWriter(out).write_tile(tile_id, written_cloud, ids)
+    written["points_in"] = len(cloud)
+    return written
+
+
+# --------------------------------------------------------------------------------------
+# tiled operations
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TiledOutput:
+    """Result of a tiled operation that writes a new store.
+
+    Attributes
+    ----------
+    store
+        The output store (same tile grid and shift as the input).
+    points_in, points_out
+        Points read and written.
+    seconds
+        Wall-clock time, all passes.
+    failed
+        Tile id -> error, for tiles that failed after their retry (absent
+        from the output store).
+    steps
+        One dict per pass or step: name, parameters, points, seconds.
+    """
+
+    store: TileStore
+    points_in: int
+    points_out: int
+    seconds: float
+    failed: dict[TileId, str] = field(default_factory=dict)
+    steps: list[dict] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
+def _finish(writer: StoreWriter, run: TileRun, src: TileStore, name: str) -> TileStore:
+    return writer.finish(run.results, src, name)
+
+
+def _check_store(store: TileStore, operation: str) -> None:
+    if store.n_points == 0:
+        raise InvalidParameterError(f"{operation}: the store {store.path} has no points.")
+
+
+def voxel_store(
+    cluster: TileCluster,
+    src: TileStore,
+    dst_dir: str | Path,
+    params: VoxelParams,
+    *,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> TiledOutput:
+    """Tiled :func:`~processing.preprocess.voxel_downsample`: identical to the untiled run.
+
+    The grid is anchored at the store's minimum corner, like the untiled
+    grid at the cloud's; each voxel is reduced by the tile that holds its
+    first point, with a one-voxel halo (see :func:`processing.tiles.voxel_tile`).
+    """
+    _check_store(src, "Voxel downsampling")
+    writer = StoreWriter.create(dst_dir)
+    run = map_tiles(
+        cluster, src, _voxel_task, args=(params, str(writer.path)), progress=progress,
+        cancel=cancel, label="voxel",
+    )  # fmt: skip
+    store = _finish(writer, run, src, f"{src.name} voxel {params.voxel_size:g}")
+    points_in = sum(r["points_in"] for r in run.results.values())
+    return TiledOutput(
+        store=store,
+        points_in=points_in,
+        points_out=store.n_points,
+        seconds=run.seconds,
+        failed=dict(run.failed),
+        steps=[
+            {
+                "step": "voxel",
+                "parameters": {"voxel_size": params.voxel_size, "reduce": params.reduce},
+                "points_in": points_in,
+                "points_out": store.n_points,
+                "seconds": run.seconds,
+                "tiles": len(run.results),
+            }
+        ],
+    )
+
+
+def sor_store(
+    cluster: TileCluster,
+    src: TileStore,
+    dst_dir: str | Path,
+    params: OutlierParams,
+    *,
+    halo: float | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> TiledOutput:
+    """Tiled :func:`~processing.preprocess.remove_statistical_outliers`, exact.
+
+    Pass 1 measures every point's mean k-NN distance on its tile plus a halo
+    that grows until each neighbourhood provably lies inside it; the tiles'
+    (count, mean, M2) give the global ``d̄`` and ``σ``; pass 2 keeps the
+    points within ``d̄ + α·σ`` (PAPERS.md §1). Same points as untiled.
+
+    Parameters
+    ----------
+    halo
+        First halo width (scene units); default: twice a tile's 99th
+        percentile k-th neighbour distance. Widened per tile as needed, up to
+        one tile edge: a point with fewer than k neighbours within a tile
+        edge keeps an upper-bound value (counted as ``unverified`` in the
+        step record); it is removed as an outlier in any realistic setting.
+    """
+    _check_store(src, "Statistical outlier removal")
+    if src.n_points <= params.k:
+        raise InvalidParameterError(
+            f"Statistical outlier removal needs more than k = {params.k} points; "
+            f"the store {src.path} has {src.n_points}."
+        )
+    writer = StoreWriter.create(dst_dir)
+    scratch = writer.path / "_sor_distances"
+    scratch.mkdir()
+    try:
+        measure = map_tiles(
+            cluster, src, _sor_measure_task, args=(params, halo, str(scratch)),
+            progress=sub_progress(progress, 0.0, 0.7), cancel=cancel, label="sor-measure",
+        )  # fmt: skip
+        check_cancel(cancel)
+        total = combine_moments([r["moments"] for r in measure.results.values()])
+        threshold = sor_threshold(total, params)
+        measured = list(measure.results)
+        apply = map_tiles(
+            cluster, src, _sor_filter_task, measured,
+            args=(threshold, params.two_sided, str(scratch), str(writer.path)),
+            progress=sub_progress(progress, 0.7, 1.0), cancel=cancel, label="sor-filter",
+        )  # fmt: skip
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    store = _finish(writer, apply, src, f"{src.name} sor")
+    halos = [r["halo"] for r in measure.results.values()]
+    return TiledOutput(
+        store=store,
+        points_in=sum(r["points"] for r in measure.results.values()),
+        points_out=store.n_points,
+        seconds=measure.seconds + apply.seconds,
+        failed={**measure.failed, **apply.failed},
+        steps=[
+            {
+                "step": "sor",
+                "parameters": {"k": params.k, "alpha": params.alpha},
+                "points_in": sum(r["points"] for r in measure.results.values()),
+                "points_out": store.n_points,
+                "threshold": list(threshold),
+                "halo_max": max(halos) if halos else None,
+                # Points whose k neighbours lie beyond a one-tile halo (upper-bound values).
+                "unverified": sum(r["unverified"] for r in measure.results.values()),
+                "seconds": measure.seconds + apply.seconds,
+            }
+        ],
+    )
+
+
+def smooth_store(
+    cluster: TileCluster,
+    src: TileStore,
+    dst_dir: str | Path,
+    params: SmoothingParams,
+    *,
+    label_field: str | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> TiledOutput:
+    """Tiled :func:`~processing.preprocess.smooth_gaussian` with a one-radius halo."""
+    _check_store(src, "Gaussian smoothing")
+    writer = StoreWriter.create(dst_dir)
+    run = map_tiles(
+        cluster, src, _smooth_task, args=(params, label_field, str(writer.path)),
+        progress=progress, cancel=cancel, label="smooth",
+    )  # fmt: skip
+    store = _finish(writer, run, src, f"{src.name} smooth")
+    return TiledOutput(
+        store=store,
+        points_in=sum(r["points_in"] for r in run.results.values()),
+        points_out=store.n_points,
+        seconds=run.seconds,
+        failed=dict(run.failed),
+        steps=[
+            {
+                "step": "smooth",
+                "parameters": {
+                    "sigma": params.sigma,
+                    "radius": params.radius,
+                    "labels": label_field,
+                },
+                "points_in": store.n_points,
+                "points_out": store.n_points,
+                "seconds": run.seconds,
+            }
+        ],
+    )
+
+
+def preprocess_store(
+    cluster: TileCluster,
+    src: TileStore,
+    out_dir: str | Path,
+    *,
+    voxel: VoxelParams | None = None,
+    sor: OutlierParams | None = None,
+    smooth: SmoothingParams | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> TiledOutput:
+    """Voxel -> SOR -> smoothing (the steps given, PAPERS.md §1 order), tile by tile.
+
+    Intermediate stores live next to ``out_dir`` and are removed at the end;
+    the final one is ``out_dir``.
+    """
+    steps = [(n, p) for n, p in (("voxel", voxel), ("sor", sor), ("smooth", smooth)) if p]
+    if not steps:
+        raise InvalidParameterError("Preprocessing needs at least one of voxel, SOR, smoothing.")
+    out_dir = Path(out_dir)
+    started = time.perf_counter()
+    current = src
+    failed: dict[TileId, str] = {}
+    records: list[dict] = []
+    temporaries: list[Path] = []
+    try:
+        for index, (name, params) in enumerate(steps):
+            last = index == len(steps) - 1
+            target = out_dir if last else out_dir.with_name(f".{out_dir.name}.{name}")
+            step_progress = sub_progress(progress, index / len(steps), (index + 1) / len(steps))
+            if name == "voxel":
+                output = voxel_store(
+                    cluster, current, target, params, progress=step_progress, cancel=cancel
+                )
+            elif name == "sor":
+                output = sor_store(
+                    cluster, current, target, params, progress=step_progress, cancel=cancel
+                )
+            else:
+                label = "building_class" if "building_class" in current.fields else None
+                output = smooth_store(
+                    cluster, current, target, params, label_field=label,
+                    progress=step_progress, cancel=cancel,
+                )  # fmt: skip
+            if not last:
+                temporaries.append(target)
+            failed.update(output.failed)
+            records.extend(output.steps)
+            current = output.store
+    finally:
+        for path in temporaries:
+            shutil.rmtree(path, ignore_errors=True)
+    return TiledOutput(
+        store=TileStore(out_dir),
+        points_in=src.n_points,
+        points_out=current.n_points,
+        seconds=time.perf_counter() - started,
+        failed=failed,
+        steps=records,
+    )
+
+
+@dataclass(frozen=True)
+class TiledDistance:
+    """Result of :func:`distance_store`.
+
+    Attributes
+    ----------
+    store
+        Input tiles with fields ``distance`` (float64) and ``nearest_element`` (int32).
+    summary
+        :meth:`processing.distance.DistanceMap.summary` of all distances.
+    signed
+        Whether the distances are signed.
+    seconds
+        Wall-clock time.
+    failed
+        Tile id -> error for tiles that failed after their retry.
+    """
+
+    store: TileStore
+    summary: dict
+    signed: bool
+    seconds: float
+    failed: dict[TileId, str] = field(default_factory=dict)
+
+    def distances(self) -> np.ndarray:
+        """All distances in the input files' order (reads every tile)."""
+        return self.store.read_all(fields=["distance"]).fields["distance"]
+
+
+def distance_store(
+    cluster: TileCluster,
+    src: TileStore,
+    reference,
+    params,
+    dst_dir: str | Path,
+    *,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> TiledDistance:
+    """Tiled :func:`~processing.distance.compute_distance_map` against one reference.
+
+    The reference (a :class:`~processing.models.DesignModel` or a reference
+    :class:`PointCloud`) is sent once to every worker. A cloud reference
+    with ``max_distance`` is cut per tile to that halo around the tile.
+    Distances are per point, so the result equals the untiled map (up to
+    float32 rounding inside Open3D for meshes, which centres each tile).
+    """
+    from processing.distance import DistanceMap
+
+    _check_store(src, "The distance map")
+    started = time.perf_counter()
+    writer = StoreWriter.create(dst_dir)
+    client = cluster._require()
+    shared = client.scatter(reference, broadcast=True, hash=False)
+    try:
+        run = map_tiles(
+            cluster, src, _distance_task, args=(shared, params, str(writer.path)),
+            progress=progress, cancel=cancel, label="distance",
+        )  # fmt: skip
+    finally:
+        shared.release()
+    store = _finish(writer, run, src, f"{src.name} distances")
+    # The median and p95 need every distance: one float64 per point in memory.
+    distances = [store.read_arrays(t, ["distance"])[1]["distance"] for t in store.tile_ids]
+    merged = np.concatenate(distances) if distances else np.empty(0)
+    summary = DistanceMap(merged, np.full(len(merged), -1, np.int32), params.signed).summary()
+    return TiledDistance(
+        store=store,
+        summary=summary,
+        signed=params.signed,
+        seconds=time.perf_counter() - started,
+        failed=dict(run.failed),
+    )

@@ -1,0 +1,1129 @@
+"""Chunked storage of big clouds in Zarr: one group per XY tile, with a spatial index.
+
+A campaign of hundreds of millions of points does not fit one process, so it
+lives on disk as a *tile store* (PAPERS.md §1 distributed part: tasks go to
+the nodes holding the data; here every worker reads only its tiles). Layout
+of a store directory (Zarr format 3)::
+
+    DIR/zarr.json                 root group; attributes hold the metadata below
+    DIR/tiles/<id>/points         (n, 3) float64, local frame (add ``shift``)
+    DIR/tiles/<id>/point_id       (n,) uint64, order of the point in the input files
+    DIR/tiles/<id>/<field>        (n, ...) one array per per-point field
+
+The root attributes (``format`` "buildscan-tiles") hold the shift, the local
+bounds, the tile grid, the fields with their dtypes, class names, the source
+files and the *spatial index*: every non-empty tile with its point count and
+bounding box, so a reader finds the tiles of a region without opening them.
+
+Import streams LAS/LAZ through laspy's chunk iterator and E57 through libE57
+buffers of ``chunk_points`` points, so a file is never held whole; export to
+LAS/LAZ writes tile by tile. ``point_id`` lets tiled results be compared with,
+or put back in, the order of the untiled run.
+
+Examples
+--------
+>>> import numpy as np, tempfile
+>>> from processing.cloud import PointCloud
+>>> cloud = PointCloud(np.random.default_rng(0).random((1000, 3)) * 100)
+>>> store = store_from_cloud(cloud, tempfile.mkdtemp() + "/s", tile_size=50.0)
+>>> store.n_points, len(store.tile_ids)
+(1000, 4)
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from processing.cloud import CLASSIFICATION, INTENSITY, NORMALS, RGB, PointCloud, choose_shift
+from processing.errors import (
+    InvalidParameterError,
+    OperationCancelled,
+    ProjectError,
+    ScanReadError,
+    ScanWriteError,
+)
+from processing.progress import (
+    CancelFlag,
+    ProgressCallback,
+    check_cancel,
+    make_rng,
+    report,
+    sub_progress,
+)
+from processing.tiles import TileGrid, TileId, box_mask
+
+STORE_FORMAT = "buildscan-tiles"
+STORE_VERSION = 1
+POINT_ID = "point_id"
+#: Rows per Zarr chunk inside a tile: ~6 MB of coordinates, a cheap partial rewrite on append.
+_ROWS_PER_CHUNK = 262_144
+#: A store attribute: ``rgb`` holds raw 16-bit LAS colours, divided by 257 on read.
+_RGB16 = "rgb_16bit"
+
+
+@dataclass(frozen=True)
+class ImportParams:
+    """Parameters of :func:`import_scans`.
+
+    Parameters
+    ----------
+    tile_size
+        XY tile edge in scene units, > 0. Default 50 (m): a dense TLS tile then
+        holds a few million points, small enough for one worker, large enough
+        that halos (a few cm to a metre) are a small overhead.
+    chunk_points
+        Points decoded at a time, >= 1000. Default 1,000,000: about 60 MB of
+        decoded arrays, which bounds the importer's memory whatever the file size.
+    """
+
+    tile_size: float = 50.0
+    chunk_points: int = 1_000_000
+
+    def __post_init__(self) -> None:
+        size = float(self.tile_size)
+        if not np.isfinite(size) or size <= 0:
+            raise InvalidParameterError(f"The tile size must be positive, got {self.tile_size}.")
+        if isinstance(self.chunk_points, bool) or int(self.chunk_points) < 1000:
+            raise InvalidParameterError(
+                f"Import chunks need at least 1000 points, got {self.chunk_points}."
+            )
+        object.__setattr__(self, "tile_size", size)
+        object.__setattr__(self, "chunk_points", int(self.chunk_points))
+
+
+@dataclass(frozen=True)
+class TileInfo:
+    """One entry of the spatial index: a tile's point count and local bounding box."""
+
+    tile_id: TileId
+    count: int
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {
+            "count": self.count,
+            "lo": list(map(float, self.lo)),
+            "hi": list(map(float, self.hi)),
+        }
+
+    @classmethod
+    def from_dict(cls, tile_id: TileId, data: dict) -> TileInfo:
+        return cls(tile_id, int(data["count"]), np.asarray(data["lo"]), np.asarray(data["hi"]))
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    """Result of :func:`import_scans`."""
+
+    store: TileStore
+    n_points: int
+    n_tiles: int
+    seconds: float
+    sources: list[str] = field(default_factory=list)
+
+
+def _zarr():
+    import zarr
+
+    return zarr
+
+
+def _compressors():
+    from zarr.codecs import BloscCodec
+
+    # lz4 + byte shuffle: several hundred MB/s, so storage never limits a worker.
+    return (BloscCodec(cname="lz4", clevel=3, shuffle="shuffle"),)
+
+
+class TileStore:
+    """A tile store on disk (read side). Cheap to open; pickles as its path.
+
+    Attributes
+    ----------
+    path
+        The store directory.
+    shift
+        (3,) float64: global = local + shift.
+    bounds
+        (lo, hi) local bounds of all points.
+    grid
+        The :class:`~processing.tiles.TileGrid`.
+    tiles
+        The spatial index: tile id -> :class:`TileInfo` (non-empty tiles only).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        meta_path = self.path / "zarr.json"
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ProjectError(f"{self.path} is not a BuildScan tile store: {exc}") from exc
+        attrs = meta.get("attributes", {})
+        if attrs.get("format") != STORE_FORMAT:
+            raise ProjectError(f"{self.path} is not a BuildScan tile store (no '{STORE_FORMAT}').")
+        if int(attrs.get("version", 0)) > STORE_VERSION:
+            raise ProjectError(
+                f"{self.path} was written by a newer BuildScan (store version {attrs['version']})."
+            )
+        self.meta = attrs
+        self.shift = np.asarray(attrs["shift"], dtype=np.float64)
+        self.bounds = (np.asarray(attrs["lo"], dtype=np.float64), np.asarray(attrs["hi"], float))
+        self.grid = TileGrid.from_dict(attrs["grid"])
+        self.fields: dict[str, dict] = dict(attrs["fields"])
+        self.class_names = {
+            name: {int(code): label for code, label in names.items()}
+            for name, names in attrs.get("class_names", {}).items()
+        }
+        self.sources: list[str] = list(attrs.get("sources", []))
+        self.name: str = attrs.get("name", self.path.stem)
+        self.tiles = {tid: TileInfo.from_dict(tid, info) for tid, info in attrs["tiles"].items()}
+
+    def __reduce__(self):
+        return (TileStore, (str(self.path),))
+
+    @classmethod
+    def open(cls, path: str | Path) -> TileStore:
+        return cls(path)
+
+    @property
+    def n_points(self) -> int:
+        return sum(info.count for info in self.tiles.values())
+
+    @property
+    def tile_ids(self) -> list[TileId]:
+        return list(self.tiles)
+
+    @property
+    def field_names(self) -> list[str]:
+        return list(self.fields)
+
+    def global_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.bounds[0] + self.shift, self.bounds[1] + self.shift
+
+    # --- reading ---------------------------------------------------------------------
+    def _tile_group(self, tile_id: TileId):
+        if tile_id not in self.tiles:
+            raise InvalidParameterError(f"Tile '{tile_id}' is not in the store {self.path}.")
+        try:
+            return _zarr().open_group(self.path / "tiles" / tile_id, mode="r")
+        except Exception as exc:  # noqa: BLE001 - zarr's errors for a damaged store
+            raise ScanReadError(self.path, f"tile '{tile_id}' cannot be read ({exc}).") from exc
+
+    def read_arrays(
+        self, tile_id: TileId, fields: Sequence[str] | None = None, with_ids: bool = False
+    ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray | None]:
+        """(points, fields, point_id or None) of one tile, as stored."""
+        group = self._tile_group(tile_id)
+        names = self.field_names if fields is None else list(fields)
+        unknown = [n for n in names if n not in self.fields]
+        if unknown:
+            raise InvalidParameterError(
+                f"The store {self.path} has no field {', '.join(map(repr, unknown))} "
+                f"(its fields: {', '.join(self.fields) or 'none'})."
+            )
+        points = np.asarray(group["points"][:], dtype=np.float64)
+        values = {}
+        for name in names:
+            array = np.asarray(group[name][:])
+            if name == RGB and array.dtype == np.uint16:
+                # Raw LAS colours: the 8/16-bit decision was made over the whole import.
+                array = array // np.uint16(257) if self.meta.get(_RGB16) else array
+                array = array.astype(np.uint8)
+            values[name] = array
+        ids = np.asarray(group[POINT_ID][:]) if with_ids else None
+        return points, values, ids
+
+    def _cloud(self, points, values, name) -> PointCloud:
+        class_names = {k: v for k, v in self.class_names.items() if k in values}
+        return PointCloud(
+            points, shift=self.shift, fields=values, class_names=class_names, name=name
+        )
+
+    def read_tile(self, tile_id: TileId, fields: Sequence[str] | None = None) -> PointCloud:
+        """The points of one tile as a layer (local frame, the store's shift)."""
+        points, values, _ = self.read_arrays(tile_id, fields)
+        return self._cloud(points, values, f"{self.name} tile {tile_id}")
+
+    def point_ids(self, tile_id: TileId) -> np.ndarray:
+        return np.asarray(self._tile_group(tile_id)[POINT_ID][:])
+
+    def tiles_in(self, box: tuple[float, float, float, float], grow: float = 0.0) -> list[TileId]:
+        """Tiles whose bounding box (spatial index) meets ``box`` grown by ``grow``."""
+        x0, y0, x1, y1 = box
+        return [
+            tid
+            for tid, info in self.tiles.items()
+            if info.hi[0] >= x0 - grow
+            and info.lo[0] < x1 + grow
+            and info.hi[1] >= y0 - grow
+            and info.lo[1] < y1 + grow
+        ]
+
+    def read_with_halo(
+        self, tile_id: TileId, halo: float, fields: Sequence[str] | None = None
+    ) -> tuple[PointCloud, np.ndarray, np.ndarray]:
+        """A tile plus the points of its neighbours within ``halo`` of its core box.
+
+        Returns ``(cloud, core, point_id)``: the cloud is sorted by ``point_id``
+        (the untiled order), ``core`` marks the tile's own points.
+        """
+        box = self.grid.tile_box(tile_id)
+        parts_points, parts_fields, parts_ids, parts_core = [], [], [], []
+        for other in self.tiles_in(box, halo):
+            points, values, ids = self.read_arrays(other, fields, with_ids=True)
+            if other == tile_id:
+                keep = np.ones(len(points), dtype=bool)
+            else:
+                keep = box_mask(points, box, halo)
+                points, ids = points[keep], ids[keep]
+                values = {k: v[keep] for k, v in values.items()}
+            parts_points.append(points)
+            parts_fields.append(values)
+            parts_ids.append(ids)
+            parts_core.append(np.full(len(points), other == tile_id))
+        ids = np.concatenate(parts_ids)
+        order = np.argsort(ids, kind="stable")
+        names = list(parts_fields[0])
+        points = np.concatenate(parts_points)[order]
+        values = {n: np.concatenate([p[n] for p in parts_fields])[order] for n in names}
+        core = np.concatenate(parts_core)[order]
+        cloud = self._cloud(points, values, f"{self.name} tile {tile_id} + halo")
+        return cloud, core, ids[order]
+
+    def read_region(
+        self, box: tuple[float, float, float, float], fields: Sequence[str] | None = None
+    ) -> PointCloud:
+        """Points with local x, y inside ``box`` = (xmin, ymin, xmax, ymax), half-open."""
+        parts = []
+        for tid in self.tiles_in(box):
+            points, values, _ = self.read_arrays(tid, fields)
+            keep = box_mask(points, box)
+            parts.append((points[keep], {k: v[keep] for k, v in values.items()}))
+        return self._concat(parts, f"{self.name} region", fields)
+
+    def _concat(self, parts, name, fields) -> PointCloud:
+        names = self.field_names if fields is None else list(fields)
+        if not parts:
+            return self._cloud(
+                np.empty((0, 3)), {n: np.empty((0,), self.fields[n]["dtype"]) for n in names}, name
+            )
+        points = np.concatenate([p for p, _ in parts])
+        values = {n: np.concatenate([v[n] for _, v in parts]) for n in names}
+        return self._cloud(points, values, name)
+
+    def iter_tiles(
+        self, fields: Sequence[str] | None = None
+    ) -> Iterator[tuple[TileId, PointCloud]]:
+        for tid in self.tile_ids:
+            yield tid, self.read_tile(tid, fields)
+
+    def read_all(self, fields: Sequence[str] | None = None, original_order: bool = True):
+        """The whole store as one layer (small stores, tests); in input order by default."""
+        parts, ids = [], []
+        for tid in self.tile_ids:
+            points, values, tile_ids = self.read_arrays(tid, fields, with_ids=True)
+            parts.append((points, values))
+            ids.append(tile_ids)
+        cloud = self._concat(parts, self.name, fields)
+        if original_order and ids:
+            cloud = cloud.select(np.argsort(np.concatenate(ids), kind="stable"))
+        return cloud.replace(name=self.name)
+
+    def sample(
+        self, max_points: int, *, rng=None, fields: Sequence[str] | None = None
+    ) -> PointCloud:
+        """A representative random sample for global work (RANSAC planes, registration).
+
+        Each tile contributes in proportion to its points (a uniform sample of
+        the whole store); memory is one tile plus the sample.
+        """
+        if int(max_points) < 1:
+            raise InvalidParameterError(f"A sample needs at least 1 point, got {max_points}.")
+        generator = make_rng(rng)
+        total = self.n_points
+        fraction = min(1.0, int(max_points) / max(total, 1))
+        parts = []
+        for tid in self.tile_ids:
+            points, values, _ = self.read_arrays(tid, fields)
+            keep = np.flatnonzero(generator.random(len(points)) < fraction)
+            parts.append((points[keep], {k: v[keep] for k, v in values.items()}))
+        return self._concat(parts, f"{self.name} sample", fields)
+
+
+# --------------------------------------------------------------------------------------
+# writing
+# --------------------------------------------------------------------------------------
+def _write_tile_arrays(
+    root: Path, tile_id: TileId, columns: dict[str, np.ndarray | Callable], count: int
+) -> None:
+    """Create the Zarr group of one tile and fill its arrays.
+
+    ``columns`` maps array name to its data, or to a function ``(start, stop)
+    -> rows`` so that a large tile is copied slice by slice.
+    """
+    zarr = _zarr()
+    group = zarr.open_group(root / "tiles" / tile_id, mode="w", zarr_format=3)
+    compressors = _compressors()
+    for name, data in columns.items():
+        sample = data(0, min(count, 1)) if callable(data) else data
+        tail = tuple(sample.shape[1:])
+        array = group.create_array(
+            name, shape=(count, *tail), chunks=(min(_ROWS_PER_CHUNK, max(count, 1)), *tail),
+            dtype=sample.dtype, compressors=compressors,
+        )  # fmt: skip
+        if not count:
+            continue
+        if callable(data):
+            step = _ROWS_PER_CHUNK  # one chunk at a time: bounded memory
+            for start in range(0, count, step):
+                stop = min(start + step, count)
+                array[start:stop] = data(start, stop)
+        else:
+            array[:] = data
+
+
+def _staged_reader(path: Path, dtype: np.dtype, tail: tuple[int, ...]) -> Callable:
+    """Rows ``start:stop`` of a raw staging file, read (not memory-mapped: mapped pages
+    would stay resident and count against the importer's memory)."""
+    width = int(np.prod(tail)) if tail else 1
+    itemsize = np.dtype(dtype).itemsize
+
+    def rows(start: int, stop: int) -> np.ndarray:
+        count = (stop - start) * width
+        values = np.fromfile(path, dtype=dtype, count=count, offset=start * width * itemsize)
+        return values.reshape((stop - start, *tail))
+
+    return rows
+
+
+class _TileAppender:
+    """Collects chunks of points per tile and writes each tile's Zarr arrays once at the end.
+
+    Appending to Zarr arrays piece by piece costs a metadata rewrite and a
+    partial-chunk rewrite per call (seconds per million points with many
+    tiles); instead the pieces go to one raw staging file per tile and array
+    (plain buffered appends), and :meth:`close` copies each into Zarr in
+    large slices. Memory stays at one slice; disk holds the data twice
+    until then.
+    """
+
+    def __init__(self, root: Path, fields: dict[str, tuple[np.dtype, tuple[int, ...]]]):
+        self.root = root
+        self.fields = fields
+        self.staging = root / "_staging"
+        self.staging.mkdir(exist_ok=True)
+        self.counts: dict[TileId, int] = {}
+        self.lo: dict[TileId, np.ndarray] = {}
+        self.hi: dict[TileId, np.ndarray] = {}
+        self.closed = False
+
+    def _specs(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+        return {"points": (np.dtype("f8"), (3,)), POINT_ID: (np.dtype("u8"), ()), **self.fields}
+
+    def append(self, tile_id: TileId, points, ids, values: dict[str, np.ndarray]) -> None:
+        if not len(points):
+            return
+        columns = {"points": points, POINT_ID: ids, **values}
+        for name, (dtype, _) in self._specs().items():
+            with open(self.staging / f"{tile_id}.{name}", "ab") as handle:
+                np.ascontiguousarray(columns[name], dtype=dtype).tofile(handle)
+        if tile_id not in self.counts:
+            self.counts[tile_id] = 0
+            self.lo[tile_id] = np.full(3, np.inf)
+            self.hi[tile_id] = np.full(3, -np.inf)
+        self.counts[tile_id] += len(points)
+        self.lo[tile_id] = np.minimum(self.lo[tile_id], points.min(axis=0))
+        self.hi[tile_id] = np.maximum(self.hi[tile_id], points.max(axis=0))
+
+    def close(self, progress: ProgressCallback | None = None) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        specs = self._specs()
+        for done, (tile_id, count) in enumerate(self.counts.items(), start=1):
+            columns = {}
+            for name, (dtype, tail) in specs.items():
+                columns[name] = _staged_reader(self.staging / f"{tile_id}.{name}", dtype, tail)
+            _write_tile_arrays(self.root, tile_id, columns, count)
+            del columns
+            for name in specs:
+                (self.staging / f"{tile_id}.{name}").unlink()
+            report(progress, done / max(len(self.counts), 1), f"Writing tile {tile_id}")
+        shutil.rmtree(self.staging, ignore_errors=True)
+
+    def infos(self) -> dict[TileId, TileInfo]:
+        self.close()
+        return {
+            tid: TileInfo(tid, self.counts[tid], self.lo[tid], self.hi[tid])
+            for tid in sorted(self.counts, key=lambda t: tuple(int(v) for v in t.split("_"))[::-1])
+            if self.counts[tid]
+        }
+
+
+def _write_root(
+    root: Path,
+    *,
+    shift,
+    grid: TileGrid,
+    fields: dict[str, tuple[np.dtype, tuple[int, ...]]],
+    tiles: dict[TileId, TileInfo],
+    class_names: dict,
+    sources: list[str],
+    name: str,
+    extra: dict | None = None,
+) -> TileStore:
+    """Write the root group with the metadata and spatial index; the store is then readable."""
+    zarr = _zarr()
+    lo = np.min([t.lo for t in tiles.values()], axis=0) if tiles else np.zeros(3)
+    hi = np.max([t.hi for t in tiles.values()], axis=0) if tiles else np.zeros(3)
+    attrs = {
+        "format": STORE_FORMAT,
+        "version": STORE_VERSION,
+        "name": name,
+        "shift": [float(v) for v in shift],
+        "lo": [float(v) for v in lo],
+        "hi": [float(v) for v in hi],
+        "grid": grid.to_dict(),
+        "n_points": int(sum(t.count for t in tiles.values())),
+        "fields": {n: {"dtype": np.dtype(d).str, "shape": list(t)} for n, (d, t) in fields.items()},
+        "class_names": {
+            f: {str(c): label for c, label in names.items()} for f, names in class_names.items()
+        },
+        "sources": sources,
+        "tiles": {tid: info.to_dict() for tid, info in tiles.items()},
+        **(extra or {}),
+    }
+    group = zarr.open_group(root, mode="a", zarr_format=3)
+    group.attrs.update(attrs)
+    return TileStore(root)
+
+
+def _prepare_dir(store_dir: Path) -> None:
+    """An empty directory for a new store; refuses to overwrite anything but a store."""
+    if store_dir.exists() and any(store_dir.iterdir()):
+        try:
+            TileStore(store_dir)
+        except ProjectError:
+            raise ScanWriteError(
+                store_dir, "the folder exists and is not a tile store; choose another."
+            ) from None
+        shutil.rmtree(store_dir)
+    if not store_dir.parent.is_dir():
+        raise ScanWriteError(store_dir, f"the folder {store_dir.parent} does not exist.")
+    store_dir.mkdir(exist_ok=True)
+    _zarr().open_group(store_dir, mode="w", zarr_format=3)
+    (store_dir / "tiles").mkdir()
+
+
+def _field_spec(fields: dict[str, np.ndarray]) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
+    return {n: (np.asarray(v).dtype, tuple(np.asarray(v).shape[1:])) for n, v in fields.items()}
+
+
+def _bin_and_append(appender, grid, points, ids, values) -> None:
+    flat = grid.flat_index(points)
+    order = np.argsort(flat, kind="stable")
+    sorted_flat = flat[order]
+    starts = np.flatnonzero(np.r_[True, sorted_flat[1:] != sorted_flat[:-1]])
+    stops = np.r_[starts[1:], len(order)]
+    for a, b in zip(starts, stops, strict=True):
+        index = order[a:b]
+        appender.append(
+            grid.tile_id_of_flat(int(sorted_flat[a])),
+            points[index],
+            ids[index],
+            {k: v[index] for k, v in values.items()},
+        )
+
+
+def store_from_cloud(
+    cloud: PointCloud,
+    store_dir: str | Path,
+    tile_size: float = 50.0,
+    *,
+    grid: TileGrid | None = None,
+    progress: ProgressCallback | None = None,
+) -> TileStore:
+    """Write an in-memory layer as a tile store (a loaded layer made a tiled project).
+
+    ``point_id`` is the point's index in ``cloud``; ``grid`` defaults to
+    ``tile_size`` tiles over the cloud's bounds.
+    """
+    store_dir = Path(store_dir)
+    if len(cloud) == 0:
+        raise ScanWriteError(store_dir, f"layer '{cloud.name}' has no points.")
+    lo, hi = cloud.bounds()
+    grid = grid or TileGrid.for_bounds(lo, hi, tile_size)
+    _prepare_dir(store_dir)
+    fields = dict(cloud.fields)
+    appender = _TileAppender(store_dir, _field_spec(fields))
+    step = 2_000_000
+    for start in range(0, len(cloud), step):
+        stop = min(start + step, len(cloud))
+        _bin_and_append(
+            appender,
+            grid,
+            cloud.points[start:stop],
+            np.arange(start, stop, dtype=np.uint64),
+            {k: np.asarray(v)[start:stop] for k, v in fields.items()},
+        )
+        report(progress, stop / len(cloud), "Writing tiles")
+    return _write_root(
+        store_dir,
+        shift=cloud.shift,
+        grid=grid,
+        fields=_field_spec(fields),
+        tiles=appender.infos(),
+        class_names=cloud.class_names,
+        sources=[str(cloud.source)] if cloud.source else [],
+        name=cloud.name or store_dir.stem,
+    )
+
+
+class StoreWriter:
+    """Writes the tiles of a derived store (an operation's output) from Dask workers.
+
+    The client creates it (:meth:`create`), each task writes its own tile
+    (:meth:`write_tile`, independent directories, no locking needed) and the
+    client then writes the index (:meth:`finish`). Assumes a file system
+    shared by client and workers (true for a LocalCluster; on a real cluster
+    use a shared mount).
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    @classmethod
+    def create(cls, path: str | Path) -> StoreWriter:
+        _prepare_dir(Path(path))
+        return cls(path)
+
+    def write_tile(self, tile_id: TileId, cloud: PointCloud, point_id: np.ndarray) -> dict:
+        """Write one tile; returns what :meth:`finish` needs (count, bounds, field specs)."""
+        count = len(cloud)
+        columns = {"points": cloud.points, POINT_ID: np.asarray(point_id, dtype=np.uint64)}
+        columns.update(cloud.fields)
+        _write_tile_arrays(self.path, tile_id, columns, count)
+        info = None
+        if count:
+            lo, hi = cloud.bounds()
+            info = TileInfo(tile_id, count, lo, hi)
+        return {
+            "info": info,
+            "fields": _field_spec(cloud.fields),
+            "class_names": cloud.class_names,
+        }
+
+    def finish(self, written: dict[TileId, dict], like: TileStore, name: str) -> TileStore:
+        tiles = {tid: w["info"] for tid, w in written.items() if w["info"] is not None}
+        fields: dict = {}
+        class_names: dict = dict(like.class_names)
+        for w in written.values():
+            fields.update(w["fields"])
+            class_names.update(w["class_names"])
+        if not fields:
+            fields = {n: (np.dtype(s["dtype"]), tuple(s["shape"])) for n, s in like.fields.items()}
+        order = sorted(tiles, key=lambda t: tuple(int(v) for v in t.split("_"))[::-1])
+        return _write_root(
+            self.path,
+            shift=like.shift,
+            grid=like.grid,
+            fields=fields,
+            tiles={tid: tiles[tid] for tid in order},
+            class_names=class_names,
+            sources=like.sources,
+            name=name,
+        )
+
+
+# --------------------------------------------------------------------------------------
+# import
+# --------------------------------------------------------------------------------------
+def _laz_backend():
+    from processing.io.las import _laz_backend as backend
+
+    return backend()
+
+
+def _open_las(path: Path):
+    import laspy
+
+    try:
+        return laspy.open(path, laz_backend=_laz_backend())
+    except Exception as exc:  # noqa: BLE001 - laspy's errors for a bad header
+        raise ScanReadError(path, f"not a readable LAS/LAZ file ({exc}).") from exc
+
+
+def _las_fields(point_format) -> tuple[list[str], bool]:
+    """Dimension names imported (as read_las does) and whether colour is present."""
+    skip = {"X", "Y", "Z", "red", "green", "blue"}
+    names = [d for d in point_format.dimension_names if d not in skip]
+    return names, "red" in point_format.dimension_names
+
+
+def _las_chunk_fields(chunk, names, has_rgb, count) -> dict[str, np.ndarray]:
+    values: dict[str, np.ndarray] = {}
+    if has_rgb:
+        values[RGB] = np.column_stack(
+            [np.asarray(chunk[c][:count], dtype=np.uint16) for c in ("red", "green", "blue")]
+        )
+    for name in names:
+        array = np.asarray(chunk[name])[:count]
+        values[name] = array.astype(np.float32) if name == INTENSITY else array.copy()
+    for group in (("nx", "ny", "nz"), ("normals_0", "normals_1", "normals_2")):
+        if all(n in values for n in group) and NORMALS not in values:
+            values[NORMALS] = np.column_stack([values.pop(n) for n in group]).astype(np.float64)
+    return values
+
+
+def _e57_scan_chunks(path: Path, chunk_points: int, cancel):
+    """Yield (global xyz, fields) chunks of every scan of an E57 file, pose applied."""
+    import pye57
+    from pye57 import libe57
+
+    from processing.io.e57 import _FIELD_NAMES, _FIELD_TYPES, quaternion_matrix
+
+    e57 = pye57.E57(str(path))
+    try:
+        for index in range(e57.scan_count):
+            header = e57.get_header(index)
+            count = int(header.point_count)
+            present = [f for f in header.point_fields if f in _FIELD_TYPES]
+            size = max(1, min(chunk_points, count))
+            data = {n: np.empty(size, dtype=_FIELD_TYPES[n]) for n in present}
+            buffers = libe57.VectorSourceDestBuffer()
+            for name, array in data.items():
+                buffers.append(
+                    libe57.SourceDestBuffer(e57.image_file, name, array, size, True, True)
+                )
+            rotation = translation = None
+            if header.has_pose():
+                rotation = quaternion_matrix(*np.asarray(header.rotation, dtype=np.float64))
+                translation = np.asarray(header.translation, dtype=np.float64)
+            colour_top = 255.0
+            if header.node.isDefined("colorLimits"):
+                try:
+                    colour_top = float(header.node["colorLimits"]["colorRedMaximum"].value())
+                except Exception:  # noqa: BLE001 - optional metadata
+                    colour_top = 255.0
+            if not count:
+                continue
+            reader = header.points.reader(buffers)
+            try:
+                while True:
+                    check_cancel(cancel)
+                    n = reader.read()
+                    if n <= 0:
+                        break
+                    chunk = {k: v[:n].copy() for k, v in data.items()}
+                    yield _e57_chunk(chunk, rotation, translation, colour_top, _FIELD_NAMES, index)
+            finally:
+                reader.close()
+    finally:
+        e57.close()
+
+
+def _e57_chunk(data, rotation, translation, colour_top, field_names, scan_index):
+    from processing.io.e57 import spherical_to_cartesian
+
+    if all(f"cartesian{a}" in data for a in "XYZ"):
+        xyz = np.column_stack([data[f"cartesian{a}"] for a in "XYZ"])
+        state = data.get("cartesianInvalidState")
+    else:
+        xyz = spherical_to_cartesian(
+            *(data[f"spherical{a}"] for a in ("Range", "Azimuth", "Elevation"))
+        )
+        state = data.get("sphericalInvalidState")
+    fields: dict[str, np.ndarray] = {}
+    if "intensity" in data:
+        fields[INTENSITY] = data["intensity"].astype(np.float32)
+    if all(c in data for c in ("colorRed", "colorGreen", "colorBlue")):
+        colours = np.column_stack([data[c] for c in ("colorRed", "colorGreen", "colorBlue")])
+        if colour_top > 255:
+            colours = np.rint(colours.astype(np.float64) * (255.0 / colour_top))
+        fields[RGB] = np.clip(colours, 0, 255).astype(np.uint8)
+    for name, field_name in field_names.items():
+        if name in data:
+            values = data[name]
+            fields[field_name] = values.astype(np.int32) if values.dtype.kind == "i" else values
+    fields["scan_index"] = np.full(len(xyz), scan_index, dtype=np.int32)
+    if state is not None:
+        keep = state == 0
+        xyz = xyz[keep]
+        fields = {k: v[keep] for k, v in fields.items()}
+    if rotation is not None:
+        xyz = xyz @ rotation.T + translation
+    return xyz, fields
+
+
+def _e57_bounds(path: Path, chunk_points: int, cancel) -> tuple[np.ndarray, np.ndarray, int, dict]:
+    """Bounds, point count and field spec of an E57 file by one streaming pass."""
+    lo, hi, count, spec = np.full(3, np.inf), np.full(3, -np.inf), 0, None
+    for xyz, fields in _e57_scan_chunks(path, chunk_points, cancel):
+        if len(xyz):
+            lo = np.minimum(lo, xyz.min(axis=0))
+            hi = np.maximum(hi, xyz.max(axis=0))
+        count += len(xyz)
+        if spec is None:
+            spec = _field_spec(fields)
+    return lo, hi, count, spec or {}
+
+
+def import_scans(
+    paths: Sequence[str | Path],
+    store_dir: str | Path,
+    params: ImportParams = ImportParams(),
+    *,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> ImportResult:
+    """Import LAS/LAZ/E57 files into a tile store, streaming chunk by chunk.
+
+    The files become one campaign in a common local frame (the shift is
+    chosen from all the headers, as :func:`~processing.io.read_scan` does for
+    one file), so a single LAS/LAZ file imports to exactly the coordinates
+    ``read_scan`` gives. Fields are those of the first file; a later file
+    lacking one gets zeros (and the import result lists it in no error: a
+    campaign's files normally share a point format). Memory: about
+    ``chunk_points`` decoded points, whatever the file sizes.
+
+    Parameters
+    ----------
+    paths
+        One or more ``.las``, ``.laz`` or ``.e57`` files.
+    store_dir
+        The new store's directory (must not exist, be empty, or be a store:
+        an existing store is replaced).
+    params
+        Tile size and chunk size.
+    progress, cancel
+        Progress (over all points) and cancel (between chunks). A cancelled
+        import removes the partial store.
+
+    Returns
+    -------
+    ImportResult
+        The opened store and counts.
+
+    Raises
+    ------
+    ScanReadError
+        Unreadable, empty or unsupported files.
+    """
+    start_time = time.perf_counter()
+    files = [Path(p) for p in paths]
+    if not files:
+        raise InvalidParameterError("Import needs at least one file.")
+    store_dir = Path(store_dir)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    total = 0
+    field_spec: dict | None = None
+    las_names: list[str] = []
+    has_rgb = False
+    class_names: dict = {}
+    for path in files:
+        if not path.is_file():
+            raise ScanReadError(path, "the file does not exist.")
+        suffix = path.suffix.lower()
+        if suffix in (".las", ".laz"):
+            with _open_las(path) as reader:
+                header = reader.header
+                count = int(header.point_count)
+                if count == 0:
+                    raise ScanReadError(path, "the file contains no points.")
+                mins = np.nan_to_num(np.asarray(header.mins, dtype=np.float64))
+                maxs = np.nan_to_num(np.asarray(header.maxs, dtype=np.float64))
+                if field_spec is None:
+                    from processing.classes import ASPRS_CLASS_NAMES
+                    from processing.io.las import _stored_class_names
+
+                    las_names, has_rgb = _las_fields(header.point_format)
+                    probe = next(reader.chunk_iterator(1), None)
+                    if probe is None:
+                        raise ScanReadError(path, "the file contains no points.")
+                    field_spec = _field_spec(_las_chunk_fields(probe, las_names, has_rgb, 1))
+                    if CLASSIFICATION in field_spec:
+                        class_names[CLASSIFICATION] = dict(ASPRS_CLASS_NAMES)
+                    for name, names in _stored_class_names(header).items():
+                        class_names[name] = {**class_names.get(name, {}), **names}
+            lo, hi, total = np.minimum(lo, mins), np.maximum(hi, maxs), total + count
+        elif suffix == ".e57":
+            try:
+                e_lo, e_hi, count, spec = _e57_bounds(path, params.chunk_points, cancel)
+            except (OperationCancelled, ScanReadError):
+                raise
+            except Exception as exc:  # noqa: BLE001 - libE57 errors
+                raise ScanReadError(path, f"not a readable E57 file ({exc}).") from exc
+            if count == 0:
+                raise ScanReadError(path, "the E57 file contains no points.")
+            field_spec = field_spec if field_spec is not None else spec
+            lo, hi, total = np.minimum(lo, e_lo), np.maximum(hi, e_hi), total + count
+        else:
+            raise ScanReadError(
+                path, f"cannot import '{path.suffix}' files as tiles; use LAS, LAZ or E57."
+            )
+    shift = choose_shift(lo, hi, None)
+    grid = TileGrid.for_bounds(lo - shift, hi - shift, params.tile_size)
+    _prepare_dir(store_dir)
+    appender = _TileAppender(store_dir, field_spec or {})
+    nonzero = dict.fromkeys(field_spec or {}, False)
+    rgb_max = 0
+    done = 0
+    try:
+        for path in files:
+            if path.suffix.lower() in (".las", ".laz"):
+                chunks = _las_chunks(path, shift, las_names, has_rgb, params.chunk_points)
+            else:
+                chunks = (
+                    (xyz - shift, fields)
+                    for xyz, fields in _e57_scan_chunks(path, params.chunk_points, cancel)
+                )
+            for points, values in chunks:
+                check_cancel(cancel)
+                values = _conform(values, field_spec or {}, len(points))
+                for name, array in values.items():
+                    if not nonzero[name] and array.any():
+                        nonzero[name] = True
+                if RGB in values and values[RGB].dtype == np.uint16 and len(points):
+                    rgb_max = max(rgb_max, int(values[RGB].max()))
+                ids = np.arange(done, done + len(points), dtype=np.uint64)
+                _bin_and_append(appender, grid, points, ids, values)
+                done += len(points)
+                report(progress, 0.8 * done / max(total, 1), f"Importing {path.name}")
+    except OperationCancelled:
+        shutil.rmtree(store_dir, ignore_errors=True)
+        raise
+    except ScanReadError:
+        shutil.rmtree(store_dir, ignore_errors=True)
+        raise
+    except Exception as exc:  # noqa: BLE001 - decoding errors of laspy / lazrs
+        shutil.rmtree(store_dir, ignore_errors=True)
+        raise ScanReadError(path, f"the point data is truncated or corrupt ({exc}).") from exc
+    try:
+        appender.close(sub_progress(progress, 0.8, 1.0))
+    except BaseException:
+        shutil.rmtree(store_dir, ignore_errors=True)
+        raise
+    # As read_las: an all-zero standard dimension says nothing and is dropped;
+    # intensity and extra dimensions are kept.
+    kept = {
+        name: spec
+        for name, spec in (field_spec or {}).items()
+        if nonzero[name] or name in (INTENSITY, RGB, NORMALS) or name not in _LAS_STANDARD
+    }
+    store = _write_root(
+        store_dir,
+        shift=shift,
+        grid=grid,
+        fields=kept,
+        tiles=appender.infos(),
+        class_names={k: v for k, v in class_names.items() if k in kept},
+        sources=[str(p) for p in files],
+        name=files[0].stem if len(files) == 1 else f"{files[0].stem} (+{len(files) - 1})",
+        extra={_RGB16: bool(rgb_max > 255)},
+    )
+    report(progress, 1.0, f"Imported {done:,} points into {len(store.tiles)} tiles")
+    return ImportResult(
+        store=store,
+        n_points=done,
+        n_tiles=len(store.tiles),
+        seconds=time.perf_counter() - start_time,
+        sources=[str(p) for p in files],
+    )
+
+
+#: LAS standard dimensions (dropped when all zero, as read_las does).
+_LAS_STANDARD = {
+    "intensity", "return_number", "number_of_returns", "scan_direction_flag",
+    "edge_of_flight_line", "classification", "synthetic", "key_point", "withheld",
+    "overlap", "scanner_channel", "user_data", "scan_angle_rank", "scan_angle",
+    "point_source_id", "gps_time", "nir", "classification_flags",
+}  # fmt: skip
+
+
+def _conform(values: dict, spec: dict, n: int) -> dict[str, np.ndarray]:
+    """The chunk's fields as the store's: missing ones zero-filled, extra ones dropped."""
+    out = {}
+    for name, (dtype, tail) in spec.items():
+        array = values.get(name)
+        if array is None or array.shape[1:] != tail:
+            out[name] = np.zeros((n, *tail), dtype=dtype)
+        else:
+            out[name] = array.astype(dtype, copy=False)
+    return out
+
+
+def _las_chunks(path: Path, shift, names, has_rgb, chunk_points):
+    """(local points, fields) per chunk, coordinates as read_las computes them."""
+    with _open_las(path) as reader:
+        header = reader.header
+        scales = np.asarray(header.scales, dtype=np.float64)
+        base = np.asarray(header.offsets, dtype=np.float64) - shift
+        n_points = int(header.point_count)
+        done = 0
+        for chunk in reader.chunk_iterator(chunk_points):
+            count = min(len(chunk), n_points - done)
+            if count <= 0:
+                break
+            points = np.empty((count, 3), dtype=np.float64)
+            for axis, raw in enumerate(("X", "Y", "Z")):
+                np.multiply(chunk[raw][:count], scales[axis], out=points[:, axis])
+                points[:, axis] += base[axis]
+            yield points, _las_chunk_fields(chunk, names, has_rgb, count)
+            done += count
+        if done < n_points:
+            raise ScanReadError(
+                path, f"the file is truncated: the header declares {n_points} points, {done} read."
+            )
+
+
+# --------------------------------------------------------------------------------------
+# export
+# --------------------------------------------------------------------------------------
+def export_las(
+    store: TileStore,
+    path: str | Path,
+    *,
+    label_field: str | None = None,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> Path:
+    """Write a store to one LAS/LAZ file (by suffix), tile by tile.
+
+    Same encoding as :func:`~processing.io.write_scan` for LAS: 1 mm scales,
+    whole-unit offsets below the minimum, ``classification`` from
+    ``label_field`` (or the ``classification`` field), colour in 16 bits,
+    other numeric fields as extra bytes. Memory: one tile. The file is
+    written atomically.
+    """
+    import laspy
+
+    from processing.atomic import atomic_output
+    from processing.io._common import columns_for_export
+    from processing.io.las import _STANDARD_TYPES, DEFAULT_SCALE
+
+    target = Path(path)
+    if target.suffix.lower() not in (".las", ".laz"):
+        raise ScanWriteError(target, "a tile store exports to .las or .laz.")
+    if store.n_points == 0:
+        raise ScanWriteError(target, f"the store {store.path} has no points.")
+    label = label_field or (CLASSIFICATION if CLASSIFICATION in store.fields else None)
+    if label is not None and label not in store.fields:
+        raise ScanWriteError(target, f"the store has no field '{label}'.")
+    has_rgb = RGB in store.fields
+    first = store.read_tile(store.tile_ids[0])
+    sample = first.select(np.arange(1))
+    rest = {k: v for k, v in sample.fields.items() if k not in (label, RGB)}
+    columns = columns_for_export(sample.replace(fields=rest))
+    label_max = 0
+    if label is not None:
+        for tid in store.tile_ids:
+            values = store.read_arrays(tid, [label])[1][label]
+            if values.size:
+                label_max = max(label_max, int(values.max()))
+                if values.min() < 0 or label_max > 255:
+                    raise ScanWriteError(target, "class codes must be 0-255 for LAS.")
+    intensity_stretch = _intensity_stretch(store) if INTENSITY in store.fields else None
+    wide = label_max > 31
+    point_format, version = (
+        ((7 if has_rgb else 6), "1.4") if wide else ((3 if has_rgb else 1), "1.2")
+    )
+    header = laspy.LasHeader(point_format=point_format, version=version)
+    lo, hi = store.global_bounds()
+    offsets = np.floor(lo)
+    scale = DEFAULT_SCALE
+    while np.any((hi - offsets) / scale >= 2**31 - 1):
+        scale *= 10.0
+    header.scales = np.full(3, scale)
+    header.offsets = offsets
+    standard = set(header.point_format.dimension_names)
+    extra = []
+    column_names = {}
+    for name, values in columns:
+        if (
+            name in standard
+            and name in _STANDARD_TYPES
+            and values.dtype.kind in "iub"
+            or name in standard
+            and name == INTENSITY
+        ):
+            column_names[name] = name
+        elif values.dtype.kind in "iuf":
+            target_name = (f"{name}_value" if name in standard else name)[:32]
+            extra.append(laspy.ExtraBytesParams(name=target_name, type=values.dtype))
+            column_names[name] = target_name
+    if extra:
+        header.add_extra_dims(extra)
+    local_offset = offsets - store.shift
+    compress = target.suffix.lower() == ".laz"
+    with atomic_output(target) as tmp, laspy.open(
+        tmp, mode="w", header=header, do_compress=compress,
+        laz_backend=_laz_backend() if compress else None,
+    ) as writer:  # fmt: skip
+        for done, tid in enumerate(store.tile_ids, start=1):
+            check_cancel(cancel)
+            cloud = store.read_tile(tid)
+            record = laspy.ScaleAwarePointRecord.zeros(len(cloud), header=header)
+            for axis, raw in enumerate(("X", "Y", "Z")):
+                record[raw] = np.rint((cloud.points[:, axis] - local_offset[axis]) / scale).astype(
+                    np.int32
+                )
+            if label is not None:
+                record["classification"] = cloud.fields[label].astype(np.uint8)
+            if has_rgb:
+                from processing.io._common import colours_to_uint8
+
+                rgb = colours_to_uint8(cloud.fields[RGB]).astype(np.uint16) * 257
+                record["red"], record["green"], record["blue"] = rgb.T
+            rest = {k: v for k, v in cloud.fields.items() if k not in (label, RGB)}
+            for name, values in columns_for_export(cloud.replace(fields=rest)):
+                if name not in column_names:
+                    continue
+                out = column_names[name]
+                if out == INTENSITY:
+                    record[out] = _intensity_values(values, intensity_stretch)
+                elif out in _STANDARD_TYPES and out in standard:
+                    record[out] = values.astype(_STANDARD_TYPES[out])
+                else:
+                    record[out] = values
+            writer.write_points(record)
+            report(progress, done / len(store.tile_ids), f"Writing {target.name}")
+    return target
+
+
+def _intensity_stretch(store: TileStore) -> tuple[float, float] | None:
+    """None when every intensity is a whole 0..65535 number, else the store's (lo, hi).
+
+    write_las stretches fractional or out-of-range intensities over the full
+    16-bit range using the whole cloud's extremes; a tiled export must decide
+    once for the whole store, not per tile, to write the same file.
+    """
+    from processing.io._common import is_integral
+
+    lo, hi, plain = np.inf, -np.inf, True
+    for tid in store.tile_ids:
+        values = np.nan_to_num(store.read_arrays(tid, [INTENSITY])[1][INTENSITY].astype(np.float64))
+        if not values.size:
+            continue
+        lo, hi = min(lo, float(values.min())), max(hi, float(values.max()))
+        plain = plain and bool(is_integral(values))
+    if plain and lo >= 0 and hi <= 65535:
+        return None
+    return lo, hi
+
+
+def _intensity_values(values: np.ndarray, stretch: tuple[float, float] | None) -> np.ndarray:
+    values = np.nan_to_num(np.asarray(values, dtype=np.float64))
+    if stretch is None:
+        return values.astype(np.uint16)
+    lo, hi = stretch
+    scale = 65535.0 / (hi - lo) if hi > lo else 0.0
+    return np.rint((values - lo) * scale).astype(np.uint16)

@@ -1,0 +1,138 @@
+"""`buildscan import` and the tiled `preprocess` / `distance` (--store, --workers): same results."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from app import cli
+from processing.cloud import PointCloud
+from processing.io import read_scan, write_scan
+from processing.synthetic import generate_building
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("tiles_cli")
+    temple = generate_building(120_000, kind="temple", rng=12)
+    scan = PointCloud.from_global(
+        temple.points + np.array([600_000.0, 5_000_000.0, 80.0]),
+        temple.fields,
+        class_names=temple.class_names,
+    )
+    path = write_scan(scan, folder / "temple.laz")
+    reference = generate_building(60_000, kind="temple", noise=0.0, outlier_fraction=0.0, rng=13)
+    reference = PointCloud.from_global(
+        reference.points + np.array([600_000.0, 5_000_000.0, 80.0]), {}
+    )
+    reference_path = write_scan(reference, folder / "design.ply")
+    return {"folder": folder, "scan": path, "reference": reference_path}
+
+
+def run(capsys, *args) -> tuple[int, str, str]:
+    code = cli.main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def run_json(capsys, *args) -> dict:
+    code, out, err = run(capsys, *args, "--json")
+    assert code == 0, err
+    return json.loads(out.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def store(files, tmp_path_factory):
+    target = tmp_path_factory.mktemp("store") / "temple.zarr"
+    code = cli.main(["import", str(files["scan"]), "--store", str(target), "--tile", "12"])
+    assert code == 0
+    return target
+
+
+def _sorted(cloud: PointCloud):
+    order = np.lexsort(cloud.global_points.T)
+    return cloud.global_points[order], {k: v[order] for k, v in cloud.fields.items()}
+
+
+def test_import_reports_the_store_as_json(files, tmp_path, capsys):
+    result = run_json(
+        capsys,
+        "import",
+        files["scan"],
+        "--store",
+        tmp_path / "s",
+        "--tile",
+        "12",
+        "--chunk",
+        "30000",
+    )
+    assert result["points"] == 120_000
+    assert 4 < result["tiles"] <= result["grid"][0] * result["grid"][1]
+    assert set(result["fields"]) == set(read_scan(files["scan"]).fields)
+
+
+def test_tiled_preprocess_writes_the_same_file_as_untiled(files, store, tmp_path, capsys):
+    tiled = run_json(
+        capsys, "preprocess", "--store", store, "--voxel", "0.03", "--sor", "20,2",
+        "--workers", "2", "--out", tmp_path / "tiled.laz",
+    )  # fmt: skip
+    plain = run_json(
+        capsys, "preprocess", files["scan"], "--voxel", "0.03", "--sor", "20,2",
+        "--out", tmp_path / "plain.laz",
+    )  # fmt: skip
+    assert tiled["points_out"] == plain["points_out"] < plain["points_in"]
+    assert tiled["workers"] == 2 and tiled["failed_tiles"] == {}
+    assert [s["points_out"] for s in tiled["steps"]] == [s["points_out"] for s in plain["steps"]]
+    a_points, a_fields = _sorted(read_scan(tmp_path / "tiled.laz"))
+    b_points, b_fields = _sorted(read_scan(tmp_path / "plain.laz"))
+    assert np.array_equal(a_points, b_points)
+    assert a_fields.keys() == b_fields.keys()
+    for name in b_fields:
+        assert np.array_equal(a_fields[name], b_fields[name]), name
+
+
+def test_a_scan_file_with_workers_is_tiled_on_the_fly(files, tmp_path, capsys):
+    tiled = run_json(
+        capsys, "preprocess", files["scan"], "--sor", "10,2", "--workers", "2", "--tile", "15",
+        "--out", tmp_path / "t.laz",
+    )  # fmt: skip
+    plain = run_json(
+        capsys, "preprocess", files["scan"], "--sor", "10,2", "--out", tmp_path / "p.laz"
+    )
+    assert tiled["points_out"] == plain["points_out"]
+    assert tiled["tiles"] > 1
+
+
+def test_tiled_distance_gives_the_untiled_figures(files, store, tmp_path, capsys):
+    tiled = run_json(
+        capsys, "distance", "--store", store, files["reference"], "--max-distance", "1.0",
+        "--workers", "2", "--out", tmp_path / "d.laz",
+    )  # fmt: skip
+    plain = run_json(capsys, "distance", files["scan"], files["reference"], "--max-distance", "1.0")
+    for key in ("count", "beyond", "points"):
+        assert tiled[key] == plain[key], key
+    for key in ("median", "mean", "p95", "max"):
+        assert tiled[key] == pytest.approx(plain[key], abs=1e-9), key
+    assert tiled["bands"] == plain["bands"]
+    assert len(tiled["objects"]) == len(plain["objects"])
+    written = read_scan(tmp_path / "d.laz")
+    assert {"distance", "risk_band"} <= set(written.fields)
+
+
+def test_tiled_usage_errors_are_one_line(files, store, tmp_path, capsys):
+    code, _, err = run(
+        capsys, "preprocess", files["scan"], "--store", store, "--sor", "20,2",
+        "--out", tmp_path / "x.laz",
+    )  # fmt: skip
+    assert code == 2 and "not both" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run(capsys, "preprocess", "--sor", "20,2", "--out", tmp_path / "x.laz")
+    assert code == 2 and "--store" in err
+    code, _, err = run(capsys, "import", tmp_path / "missing.laz", "--store", tmp_path / "s")
+    assert code == 2 and "missing.laz" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run(
+        capsys, "preprocess", "--store", tmp_path / "nothing", "--sor", "20,2",
+        "--out", tmp_path / "x.laz",
+    )  # fmt: skip
+    assert code == 2 and "tile store" in err

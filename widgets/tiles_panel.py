@@ -1,0 +1,302 @@
+"""Tiled-project panel: the level-of-detail view entry, per-tile progress, tiled operations.
+
+The tile grid shows each XY tile of the store where it lies, coloured by the
+state of the running operation (waiting, running, done, failed), so a failed
+tile is seen and named at once.
+"""
+
+from __future__ import annotations
+
+from PySide6.QtCore import QRectF, QSize, Qt, Signal
+from PySide6.QtGui import QColor, QPainter, QPen
+from PySide6.QtWidgets import (
+    QFormLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QLabel,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSizePolicy,
+    QSpinBox,
+    QVBoxLayout,
+    QWidget,
+)
+
+WAITING, RUNNING, DONE, FAILED = "waiting", "running", "done", "failed"
+#: Okabe-Ito: grey waiting, blue running, bluish green done, vermillion failed.
+STATUS_COLOURS = {
+    WAITING: QColor(110, 115, 125),
+    RUNNING: QColor(86, 180, 233),
+    DONE: QColor(0, 158, 115),
+    FAILED: QColor(213, 94, 0),
+}
+
+
+class TileGridView(QWidget):
+    """Draws the store's tiles at their grid positions in their status colours."""
+
+    tile_clicked = Signal(str)
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.setObjectName("tile_grid")
+        self.setMinimumSize(160, 120)
+        self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Preferred)
+        self._shape = (0, 0)
+        self._positions: dict[str, tuple[int, int]] = {}
+        self._status: dict[str, str] = {}
+
+    def sizeHint(self) -> QSize:  # noqa: N802
+        return QSize(240, 180)
+
+    def set_tiles(self, shape: tuple[int, int], positions: dict[str, tuple[int, int]]) -> None:
+        """``shape`` (columns, rows); ``positions`` tile id -> (ix, iy)."""
+        self._shape = (max(int(shape[0]), 1), max(int(shape[1]), 1))
+        self._positions = dict(positions)
+        self._status = dict.fromkeys(self._positions, WAITING)
+        self.update()
+
+    def set_status(self, tile_id: str, status: str) -> None:
+        if tile_id in self._status and status in STATUS_COLOURS:
+            self._status[tile_id] = status
+            self.update()
+
+    def reset(self, status: str = WAITING) -> None:
+        self._status = dict.fromkeys(self._positions, status)
+        self.update()
+
+    def status(self, tile_id: str) -> str | None:
+        return self._status.get(tile_id)
+
+    def counts(self) -> dict[str, int]:
+        counts = dict.fromkeys(STATUS_COLOURS, 0)
+        for status in self._status.values():
+            counts[status] += 1
+        return counts
+
+    def _cell(self) -> tuple[float, float, float]:
+        columns, rows = self._shape
+        size = min((self.width() - 4) / columns, (self.height() - 4) / rows)
+        x0 = (self.width() - size * columns) / 2
+        y0 = (self.height() - size * rows) / 2
+        return size, x0, y0
+
+    def paintEvent(self, event) -> None:  # noqa: N802
+        painter = QPainter(self)
+        painter.setRenderHint(QPainter.RenderHint.Antialiasing, False)
+        size, x0, y0 = self._cell()
+        rows = self._shape[1]
+        painter.setPen(QPen(QColor(30, 30, 30), 1))
+        for tile_id, (ix, iy) in self._positions.items():
+            # Row 0 is the southern edge: draw north up, as on a site plan.
+            rect = QRectF(x0 + ix * size, y0 + (rows - 1 - iy) * size, size - 1, size - 1)
+            painter.fillRect(rect, STATUS_COLOURS[self._status.get(tile_id, WAITING)])
+            painter.drawRect(rect)
+        painter.end()
+
+    def mousePressEvent(self, event) -> None:  # noqa: N802
+        size, x0, y0 = self._cell()
+        if size <= 0:
+            return
+        pos = event.position()
+        ix = int((pos.x() - x0) // size)
+        iy = self._shape[1] - 1 - int((pos.y() - y0) // size)
+        for tile_id, where in self._positions.items():
+            if where == (ix, iy):
+                self.tile_clicked.emit(tile_id)
+                return
+
+
+class TilesPanel(QWidget):
+    """The tiled project: its LOD view entry (checkbox = shown), budgets, tile progress, jobs.
+
+    Methods run on the GUI thread.
+    """
+
+    import_requested = Signal()
+    distance_requested = Signal()
+    outliers_requested = Signal()
+    export_requested = Signal()
+    cancel_requested = Signal()
+    settings_requested = Signal()
+    view_toggled = Signal(bool)
+    budgets_changed = Signal(int, int)  # points while moving, points at rest
+
+    def __init__(self, parent: QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.list_projects = QListWidget(objectName="list_tiled_projects")
+        self.list_projects.setMaximumHeight(56)
+        self.list_projects.itemChanged.connect(self._on_item_changed)
+        self.label_project = QLabel("No tiled project. Open a large scan, or import one.")
+        self.label_project.setObjectName("label_tiled_project")
+        self.label_project.setWordWrap(True)
+        self.label_drawn = QLabel("", objectName="label_lod_drawn")
+        self.label_drawn.setWordWrap(True)
+        self.spin_moving = QSpinBox(objectName="spin_lod_moving")
+        self.spin_still = QSpinBox(objectName="spin_lod_still")
+        for spin, tip in (
+            (self.spin_moving, "Most points drawn while the camera moves (issue 8: ~2M)."),
+            (self.spin_still, "Most points drawn once the camera stops."),
+        ):
+            spin.setRange(10, 100_000)
+            spin.setSingleStep(100)
+            spin.setSuffix(" k points")
+            spin.setToolTip(tip)
+            spin.valueChanged.connect(self._on_budget_edited)
+
+        self.button_import = QPushButton("Import as tiled…", objectName="button_tiled_import")
+        self.button_import.setToolTip("Build a tiled store of a scan (streaming) and view it.")
+        self.button_distance = QPushButton(
+            "Distance map (tiled)", objectName="button_tiled_distance"
+        )
+        self.button_distance.setToolTip(
+            "Distances of every point to the design model, tile by tile on the Dask cluster."
+        )
+        self.button_outliers = QPushButton("Outliers (tiled)", objectName="button_tiled_outliers")
+        self.button_outliers.setToolTip(
+            "Statistical outlier removal (Preprocess panel's k and α) tile by tile on Dask; "
+            "the cleaned store becomes the viewed project."
+        )
+        self.button_export = QPushButton("Export LAZ…", objectName="button_tiled_export")
+        self.button_export.setToolTip("Write the viewed tiled project to one LAS/LAZ file.")
+        self.button_cancel = QPushButton("Cancel", objectName="button_tiled_cancel")
+        self.button_settings = QPushButton("Cluster…", objectName="button_cluster_settings")
+        self.button_settings.setToolTip("Local workers or a scheduler address; tile size.")
+        self.button_import.clicked.connect(self.import_requested)
+        self.button_distance.clicked.connect(self.distance_requested)
+        self.button_outliers.clicked.connect(self.outliers_requested)
+        self.button_export.clicked.connect(self.export_requested)
+        self.button_cancel.clicked.connect(self.cancel_requested)
+        self.button_settings.clicked.connect(self.settings_requested)
+
+        self.grid = TileGridView()
+        self.label_tiles = QLabel("", objectName="label_tile_counts")
+        self.label_tiles.setWordWrap(True)
+        self.list_failed = QListWidget(objectName="list_failed_tiles")
+        self.list_failed.setMaximumHeight(70)
+        self.list_failed.setVisible(False)
+        self.label_cluster = QLabel("Cluster: not started", objectName="label_panel_cluster")
+        self.label_cluster.setWordWrap(True)
+
+        view_box = QGroupBox("Level-of-detail view")
+        view_form = QFormLayout(view_box)
+        view_form.addRow(self.list_projects)
+        view_form.addRow(self.label_project)
+        view_form.addRow("While moving", self.spin_moving)
+        view_form.addRow("At rest", self.spin_still)
+        view_form.addRow(self.label_drawn)
+        jobs_box = QGroupBox("Tiled operations")
+        jobs = QVBoxLayout(jobs_box)
+        row = QHBoxLayout()
+        row.addWidget(self.button_import)
+        row.addWidget(self.button_settings)
+        jobs.addLayout(row)
+        row = QHBoxLayout()
+        row.addWidget(self.button_distance)
+        row.addWidget(self.button_outliers)
+        jobs.addLayout(row)
+        row = QHBoxLayout()
+        row.addWidget(self.button_export)
+        row.addWidget(self.button_cancel)
+        jobs.addLayout(row)
+        jobs.addWidget(self.grid)
+        jobs.addWidget(self.label_tiles)
+        jobs.addWidget(self.list_failed)
+        jobs.addWidget(self.label_cluster)
+        layout = QVBoxLayout(self)
+        layout.addWidget(view_box)
+        layout.addWidget(jobs_box)
+        layout.addStretch(1)
+        self._sync_from_state()
+
+    def _sync_from_state(self) -> None:
+        self.set_budgets(2_000_000, 6_000_000)
+        self.set_project(None)
+        self.set_running(False)
+
+    # project entry ------------------------------------------------------------------
+    def set_project(self, name: str | None, text: str = "", *, shown: bool = True) -> None:
+        self.list_projects.blockSignals(True)
+        self.list_projects.clear()
+        if name is not None:
+            item = QListWidgetItem(name)
+            item.setFlags(item.flags() | Qt.ItemFlag.ItemIsUserCheckable)
+            item.setCheckState(Qt.CheckState.Checked if shown else Qt.CheckState.Unchecked)
+            item.setToolTip("Tick to show the level-of-detail view of the tiled project.")
+            self.list_projects.addItem(item)
+        self.list_projects.blockSignals(False)
+        self.label_project.setText(
+            text if name is not None else "No tiled project. Open a large scan, or import one."
+        )
+        self.button_distance.setEnabled(name is not None)
+        self.button_outliers.setEnabled(name is not None)
+        self.button_export.setEnabled(name is not None)
+
+    def is_view_checked(self) -> bool:
+        item = self.list_projects.item(0)
+        return item is not None and item.checkState() == Qt.CheckState.Checked
+
+    def set_view_checked(self, checked: bool) -> None:
+        item = self.list_projects.item(0)
+        if item is not None:
+            item.setCheckState(Qt.CheckState.Checked if checked else Qt.CheckState.Unchecked)
+
+    def _on_item_changed(self, item: QListWidgetItem) -> None:
+        self.view_toggled.emit(item.checkState() == Qt.CheckState.Checked)
+
+    def set_drawn(self, text: str) -> None:
+        self.label_drawn.setText(text)
+
+    def set_budgets(self, moving: int, still: int) -> None:
+        for spin, value in ((self.spin_moving, moving), (self.spin_still, still)):
+            spin.blockSignals(True)
+            spin.setValue(max(int(round(value / 1000)), spin.minimum()))
+            spin.blockSignals(False)
+
+    def budgets(self) -> tuple[int, int]:
+        return 1000 * self.spin_moving.value(), 1000 * self.spin_still.value()
+
+    def _on_budget_edited(self, _value: int) -> None:
+        self.budgets_changed.emit(*self.budgets())
+
+    # tiles ----------------------------------------------------------------------------
+    def set_tiles(self, shape, positions: dict[str, tuple[int, int]]) -> None:
+        self.grid.set_tiles(shape, positions)
+        self.list_failed.clear()
+        self.list_failed.setVisible(False)
+        self._update_counts()
+
+    def set_tile_status(self, tile_id: str, status: str, message: str = "") -> None:
+        self.grid.set_status(tile_id, status)
+        if status == FAILED:
+            self.list_failed.addItem(f"Tile {tile_id}: {message}" if message else f"Tile {tile_id}")
+            self.list_failed.setVisible(True)
+        self._update_counts()
+
+    def reset_tiles(self, status: str = WAITING) -> None:
+        self.grid.reset(status)
+        self.list_failed.clear()
+        self.list_failed.setVisible(False)
+        self._update_counts()
+
+    def _update_counts(self) -> None:
+        counts = self.grid.counts()
+        total = sum(counts.values())
+        self.label_tiles.setText(
+            f"{counts[DONE]} done · {counts[RUNNING]} running · {counts[FAILED]} failed "
+            f"of {total} tiles"
+            if total
+            else ""
+        )
+
+    def set_cluster_text(self, text: str) -> None:
+        self.label_cluster.setText(text)
+
+    def set_running(self, running: bool) -> None:
+        self.button_cancel.setEnabled(running)
+        self.button_import.setEnabled(not running)
+        has_project = self.list_projects.count() > 0
+        self.button_distance.setEnabled(not running and has_project)
+        self.button_outliers.setEnabled(not running and has_project)
+        self.button_export.setEnabled(not running and has_project)
