@@ -420,16 +420,12 @@ class TiledTool(Tool):
             values = lod.store_field(result.store, "distance", cancel=cancel)
             return result, values
 
-        worker = self.run(
+        return self._run_tiled(
             f"Tiled distance map of {store.name}",
             job,
-            returned=lambda outcome, s=store: self._on_distance(s, *outcome),
-            context=context,
+            lambda outcome, s=store: self._on_distance(s, *outcome),
+            context,
         )
-        worker.signals.finished.connect(lambda: self.panel.set_running(False))
-        worker.signals.aborted.connect(lambda: self.panel.reset_tiles(WAITING))
-        self._job = worker
-        return worker
 
     def _on_distance(self, store, result, values) -> None:
         if store is not self.store or self.view is None:
@@ -506,12 +502,16 @@ class TiledTool(Tool):
             )
             return result, lod
 
-        worker = self.run(
+        return self._run_tiled(
             f"Tiled outlier removal of {store.name}",
             job,
-            returned=lambda outcome, s=store: self._on_outliers(s, *outcome),
-            context=context,
+            lambda outcome, s=store: self._on_outliers(s, *outcome),
+            context,
         )
+
+    def _run_tiled(self, name: str, job, returned, context: str):
+        """Run a per-tile job; the tile grid stops 'running' when it ends, resets on Cancel."""
+        worker = self.run(name, job, returned=returned, context=context)
         worker.signals.finished.connect(lambda: self.panel.set_running(False))
         worker.signals.aborted.connect(lambda: self.panel.reset_tiles(WAITING))
         self._job = worker

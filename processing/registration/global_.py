@@ -51,6 +51,16 @@ def _seed_open3d(rng: np.random.Generator) -> None:
     o3d.utility.random.seed(int(rng.integers(0, 2**31 - 1)))
 
 
+def _both_features(clouds: Clouds, init: np.ndarray, progress, cancel):
+    """FPFH of the source (moved by ``init``) and of the target: (source, feature, target, feature)."""
+    check_cancel(cancel)
+    report(progress, 0.0, "FPFH features")
+    source, source_feature = _features(clouds, "source", init)
+    target, target_feature = _features(clouds, "target")
+    check_cancel(cancel)
+    return source, source_feature, target, target_feature
+
+
 def run_ransac(
     clouds: Clouds,
     init: np.ndarray,
@@ -67,11 +77,7 @@ def run_ransac(
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    check_cancel(cancel)
-    report(progress, 0.0, "FPFH features")
-    source, source_feature = _features(clouds, "source", init)
-    target, target_feature = _features(clouds, "target")
-    check_cancel(cancel)
+    source, source_feature, target, target_feature = _both_features(clouds, init, progress, cancel)
     report(progress, 0.4, "RANSAC")
     distance = clouds.sizes["global_distance"]
     params = clouds.params
@@ -124,11 +130,7 @@ def run_fgr(
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    check_cancel(cancel)
-    report(progress, 0.0, "FPFH features")
-    source, source_feature = _features(clouds, "source", init)
-    target, target_feature = _features(clouds, "target")
-    check_cancel(cancel)
+    source, source_feature, target, target_feature = _both_features(clouds, init, progress, cancel)
     report(progress, 0.5, "FGR")
     _seed_open3d(np.random.default_rng() if rng is None else rng)
     # use_absolute_scale: otherwise Open3D reads the distance relative to the
