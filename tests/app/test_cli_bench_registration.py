@@ -7,10 +7,10 @@ import json
 
 import pytest
 
-from app import cli
 from processing.io import write_scan
 from processing.registration import transform_from_euler, transform_points, write_transform
 from processing.synthetic import generate_building
+from tests.app.cli_helpers import run
 
 
 @pytest.fixture(scope="module")
@@ -25,12 +25,6 @@ def files(tmp_path_factory):
     target_path = write_scan(target, folder / "station2.ply")
     truth_path = write_transform(folder / "truth.txt", truth)
     return {"folder": folder, "scan": scan, "target": target_path, "truth": truth_path}
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_json_result_has_the_tables_and_writes_csv_and_png(capsys, files):

@@ -7,9 +7,9 @@ import json
 
 import pytest
 
-from app import cli
 from processing.facade_synthetic import TRUTH_FIELD, FacadeBand, generate_facade
 from processing.io import read_scan, write_scan
+from tests.app.cli_helpers import run, run_json
 
 TOLERANCE = 0.1
 
@@ -26,20 +26,6 @@ def scan(tmp_path_factory):
         azimuth_deg=75.0,
     )
     return write_scan(cloud, folder / "facade.npz"), truth
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def run_json(capsys, *args) -> dict:
-    code, out, err = run(capsys, *args, "--json")
-    assert code == 0, err
-    lines = out.strip().splitlines()
-    assert len(lines) == 1
-    return json.loads(lines[0])
 
 
 def assert_one_line_error(code: int, err: str, *fragments: str) -> None:

@@ -15,6 +15,7 @@ from app import cli
 from processing.cloud import PointCloud
 from processing.denoise import generate_noisy_facade
 from processing.io import read_scan, write_scan
+from tests.app.cli_helpers import assert_one_line_error, run, run_json
 
 FAST = ("--epochs", "3", "--train-sample", "3000")
 
@@ -29,29 +30,6 @@ def files(tmp_path_factory):
         "las": write_scan(facade, folder / "facade.las"),
         "n": len(facade),
     }
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def run_json(capsys, *args) -> dict:
-    code, out, err = run(capsys, *args, "--json")
-    assert code == 0, err
-    lines = out.strip().splitlines()
-    assert len(lines) == 1
-    return json.loads(lines[0])
-
-
-def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err and "error" in lines[0]
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
 
 
 @pytest.fixture(scope="module")

@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app import cli
 from processing.distance import compute_distance_map
 from processing.io import read_scan, write_scan
 from processing.site import TRUTH_CLASS, generate_site
+from tests.app.cli_helpers import assert_one_line_error, run, run_json
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -37,29 +37,6 @@ def files(tmp_path_factory):
     reference, _ = generate_site(n_points=150_000, displaced_stack=0.0, rng=4)
     reference_ply = write_scan(reference.without_field(TRUTH_CLASS), folder / "reference.ply")
     return {"folder": folder, "scan": scan_path, "obj": obj, "reference": reference_ply}
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def run_json(capsys, *args) -> dict:
-    code, out, err = run(capsys, *args, "--json")
-    assert code == 0, err
-    lines = out.strip().splitlines()
-    assert len(lines) == 1
-    return json.loads(lines[0])
-
-
-def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
-    assert code == 2
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err and "error" in lines[0]
-    for fragment in fragments:
-        assert fragment in lines[0]
 
 
 def test_distance_to_a_mesh_prints_figures_bands_objects_and_writes_every_output(capsys, files):

@@ -6,17 +6,11 @@ import json
 
 import numpy as np
 
-from app import cli
 from app.cli.constants import COMMANDS
 from processing.io import read_scan
 from processing.semantic.classes import FACADE_CLASSES, SITE_CLASSES
 from processing.semantic.data import load_labelled
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+from tests.app.cli_helpers import run
 
 
 def test_make_scenes_writes_n_labelled_laz_files(capsys, tmp_path):

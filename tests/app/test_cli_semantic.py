@@ -14,14 +14,9 @@ from app.cli.constants import COMMANDS  # noqa: E402
 from processing.cloud import CLASSIFICATION, RGB, PointCloud  # noqa: E402
 from processing.io import read_scan, write_scan  # noqa: E402
 from processing.semantic.checkpoint import load_checkpoint  # noqa: E402
+from tests.app.cli_helpers import run
 
 GROUND, BUILDING = 2, 6  # ASPRS codes
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def airborne_tile(seed: int) -> PointCloud:

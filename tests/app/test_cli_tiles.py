@@ -11,6 +11,7 @@ from app import cli
 from processing.cloud import PointCloud
 from processing.io import read_scan, write_scan
 from processing.synthetic import generate_building
+from tests.app.cli_helpers import run
 
 
 @pytest.fixture(scope="module")
@@ -29,12 +30,6 @@ def files(tmp_path_factory):
     )
     reference_path = write_scan(reference, folder / "design.ply")
     return {"folder": folder, "scan": path, "reference": reference_path}
-
-
-def run(capsys, *args) -> tuple[int, str, str]:
-    code = cli.main([str(a) for a in args])
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def run_json(capsys, *args) -> dict:
