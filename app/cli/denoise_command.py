@@ -59,7 +59,7 @@ def add_denoise_parser(commands, common: argparse.ArgumentParser) -> None:
         "with --method threshold, applies the paper's single-parameter filters. OUT holds the "
         "kept points with all their fields.",
     )
-    parser.add_argument("file", metavar="FILE")
+    parser.add_argument("file", metavar="FILE", nargs="?", help="scan file (or --store DIR)")
     parser.add_argument(
         "--features",
         type=feature_list,
@@ -104,6 +104,17 @@ def add_denoise_parser(commands, common: argparse.ArgumentParser) -> None:
         "--out", required=True, metavar="OUT", help="output scan of the kept points"
     )
     parser.add_argument("--report", metavar="CSV", help="per-cluster table as CSV")
+    parser.add_argument(
+        "--sample",
+        type=positive_int,
+        default=200_000,
+        metavar="N",
+        help="tiled runs: points of the sample the VAE and clustering are fitted on "
+        "(default 200000)",
+    )
+    from app.cli.tiles_command import add_tiled_options
+
+    add_tiled_options(parser)
     parser.set_defaults(run=run_denoise, summary=summarise_denoise)
 
 
@@ -140,7 +151,7 @@ def add_quality_parser(commands, common: argparse.ArgumentParser) -> None:
 
 
 # --- denoise -------------------------------------------------------------------------------
-def _write_cluster_csv(rows: list[dict], feature_names: tuple[str, ...], path: str) -> Path:
+def write_cluster_csv(rows: list[dict], feature_names: tuple[str, ...], path: str) -> Path:
     from processing.atomic import atomic_output
 
     columns = ["cluster", "count", "share", "noise_score", "suggested", "dropped", *feature_names]
@@ -156,11 +167,11 @@ def _write_cluster_csv(rows: list[dict], feature_names: tuple[str, ...], path: s
     return target
 
 
-def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
+def denoise_params(args: argparse.Namespace):
+    """The :class:`DenoiseParams` the options ask for."""
     from dataclasses import replace
 
-    from processing.denoise import DenoiseParams, VaeParams, denoise
-    from processing.io import write_scan
+    from processing.denoise import DenoiseParams, VaeParams
 
     vae = VaeParams()
     if args.epochs is not None:
@@ -169,12 +180,41 @@ def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
         vae = replace(vae, train_sample=max(2, args.train_sample))
     if args.kl_weight is not None:
         vae = replace(vae, kl_weight=args.kl_weight)
-    params = DenoiseParams(
+    return DenoiseParams(
         features=args.features or (),
         method=args.method,
         n_clusters=args.clusters,
         vae=vae,
     )
+
+
+def cluster_rows(clusters, drop) -> list[dict]:
+    """The per-cluster rows of the JSON and the CSV report."""
+    return [
+        {
+            "cluster": summary.cluster,
+            "count": summary.count,
+            "share": summary.share,
+            "noise_score": summary.noise_score,
+            "suggested": summary.suggested,
+            "dropped": summary.cluster in drop,
+            "means": dict(summary.means),
+        }
+        for summary in clusters
+    ]
+
+
+def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.arguments import UsageError
+    from app.cli.tiles_command import run_denoise_tiled, wants_tiled
+    from processing.denoise import denoise
+    from processing.io import write_scan
+
+    if wants_tiled(args):
+        return run_denoise_tiled(args)
+    if args.file is None:
+        raise UsageError("give a scan file or --store DIR.")
+    params = denoise_params(args)
     check_output(args.out)
     if args.report is not None:
         check_folder(args.report)
@@ -192,19 +232,7 @@ def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
     out = write_scan(cleaned, Path(args.out))
     write_seconds = time.perf_counter() - start
 
-    rows = []
-    for summary in result.clusters:
-        rows.append(
-            {
-                "cluster": summary.cluster,
-                "count": summary.count,
-                "share": summary.share,
-                "noise_score": summary.noise_score,
-                "suggested": summary.suggested,
-                "dropped": summary.cluster in drop,
-                "means": dict(summary.means),
-            }
-        )
+    rows = cluster_rows(result.clusters, drop)
     output: dict[str, Any] = {
         "file": str(Path(args.file)),
         "points": len(cloud),
@@ -222,7 +250,7 @@ def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
         "timings": dict(result.timings),
     }
     if args.report is not None:
-        output["report"] = _write_cluster_csv(rows, result.features.names, args.report)
+        output["report"] = write_cluster_csv(rows, result.features.names, args.report)
     output["seconds"] = time.perf_counter() - total_start
     return output
 

@@ -26,7 +26,9 @@ def add_semantic_parser(commands, common: argparse.ArgumentParser) -> None:
         "predicted class codes into the 'classification' field. Without --weights the shipped "
         "RandLA-Net for --kind (site classes by default) is used.",
     )
-    classify.add_argument("scan", metavar="FILE", help="scan to classify")
+    classify.add_argument(
+        "scan", metavar="FILE", nargs="?", help="scan to classify (or --store DIR)"
+    )
     classify.add_argument("--model", choices=MODELS, help="architecture (checked against W)")
     classify.add_argument("--weights", metavar="W", help="checkpoint (.pt) written by 'train'")
     classify.add_argument(
@@ -48,6 +50,9 @@ def add_semantic_parser(commands, common: argparse.ArgumentParser) -> None:
     classify.add_argument(
         "--threads", type=positive_int, default=2, metavar="T", help="CPU threads (default 2)"
     )
+    from app.cli.tiles_command import add_tiled_options
+
+    add_tiled_options(classify)
     classify.set_defaults(run=run_classify, summary=summarise_classify)
 
     train = commands.add_parser(
@@ -95,15 +100,34 @@ def add_semantic_parser(commands, common: argparse.ArgumentParser) -> None:
     train.add_argument("--seed", type=int, default=0, metavar="S")
     train.add_argument("--threads", type=positive_int, default=2, metavar="T")
     train.add_argument(
+        "--init-weights",
+        metavar="W.pt",
+        help="start from this checkpoint (same model, classes and inputs) instead of random "
+        "weights, to continue a stopped run or fine-tune",
+    )
+    train.add_argument(
+        "--first-epoch",
+        type=positive_int,
+        default=1,
+        metavar="E",
+        help="number of the first epoch; with --init-weights from a stopped run, the epoch "
+        "after its last, so the learning-rate schedule carries on (default 1)",
+    )
+    train.add_argument(
         "--description", default="", metavar="TEXT", help="training data, for the model card"
     )
     train.set_defaults(run=run_train, summary=summarise_train)
 
 
 def run_classify(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.tiles_command import run_classify_tiled, wants_tiled
     from processing.semantic.checkpoint import load_checkpoint, shipped_weights
     from processing.semantic.inference import InferenceParams, classify_cloud
 
+    if wants_tiled(args):
+        return run_classify_tiled(args)
+    if args.scan is None:
+        raise UsageError("give a scan file or --store DIR.")
     if args.out is not None:
         check_output(args.out)
     if args.weights is None and args.model == "pointnet2":
@@ -139,11 +163,17 @@ def run_classify(args: argparse.Namespace) -> dict[str, Any]:
     return summary
 
 
+def _work(result: dict[str, Any]) -> str:
+    if "tiles" in result:
+        return f"{result['tiles']} tiles on {result['cluster']}"
+    return f"{result['crops']} crops"
+
+
 def summarise_classify(result: dict[str, Any]) -> str:
     lines = [
         f"{result['points']} points classified by {result['architecture']} in "
         f"{format_number(result['classify_seconds'])} s "
-        f"({format_number(result['points_per_second'])} points/s, {result['crops']} crops)"
+        f"({format_number(result['points_per_second'])} points/s, {_work(result)})"
     ]
     for entry in result["classes"]:
         if entry["points"]:
@@ -181,6 +211,8 @@ def run_train(args: argparse.Namespace) -> dict[str, Any]:
         features=features,
         seed=args.seed,
         threads=args.threads,
+        initial_weights=args.init_weights,
+        first_epoch=args.first_epoch,
     )
     start = time.perf_counter()
     clouds = [read_input(path) for path in args.data]

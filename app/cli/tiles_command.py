@@ -1,5 +1,6 @@
 """Tiled processing on the command line: ``import`` into a tile store, and the
-``--store`` / ``--workers`` / ``--scheduler`` options of ``preprocess`` and ``distance``.
+``--store`` / ``--workers`` / ``--scheduler`` options of ``preprocess``, ``distance``,
+``classify`` and ``denoise``.
 
 ::
 
@@ -306,3 +307,119 @@ def _with_bands(store, thresholds, scratch: str):
         cloud = cloud.without_field("nearest_element").with_field("risk_band", bands)
         written[tid] = writer.write_tile(tid, cloud, store.point_ids(tid))
     return writer.finish(written, store, store.name)
+
+
+def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.steps import check_output
+    from processing.parallel import TileCluster
+    from processing.semantic.checkpoint import load_checkpoint, shipped_weights
+    from processing.semantic.inference import InferenceParams
+    from processing.tiled_semantic import classify_store
+
+    if args.out is not None:
+        check_output(args.out)
+    if args.weights is None and args.model == "pointnet2":
+        raise UsageError("there is no shipped PointNet++; give its checkpoint with --weights.")
+    weights = Path(args.weights) if args.weights else shipped_weights(args.kind)
+    model = load_checkpoint(weights)
+    if args.model is not None and model.architecture != args.model:
+        raise UsageError(f"{weights} holds a {model.architecture} model, not {args.model}.")
+    # One torch thread per worker: the workers are the parallelism.
+    params = InferenceParams(crop_points=args.crop, threads=1)
+    total_start = time.perf_counter()
+    with (
+        _input_store(args, "scan") as (store, import_seconds),
+        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
+        TileCluster(_cluster_spec(args)) as cluster,
+    ):
+        cluster_info = cluster.describe()
+        tiled = classify_store(
+            cluster, store, model, Path(scratch) / "out", params, label_field=args.field
+        )
+        out = _write_store(tiled.store, args.out) if args.out is not None else None
+        n_tiles = len(store.tile_ids)
+    points = int(sum(tiled.counts.values()))
+    result: dict[str, Any] = {
+        "scan": str(Path(args.scan or args.store)),
+        "store": args.store,
+        "weights": str(weights),
+        "architecture": model.architecture,
+        "field": args.field,
+        "points": points,
+        "classes": tiled.statistics,
+        "halo": tiled.halo,
+        "crops": None,
+        "missing_features": [],
+        "tiles": n_tiles,
+        "failed_tiles": tiled.failed,
+        "cluster": cluster_info.status_text(),
+        "workers": cluster_info.workers,
+        "read_seconds": import_seconds,
+        "classify_seconds": tiled.seconds,
+        "points_per_second": points / max(tiled.seconds, 1e-9),
+        "seconds": time.perf_counter() - total_start,
+    }
+    if out is not None:
+        result["out"] = str(out)
+    return result
+
+
+def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.denoise_command import cluster_rows, denoise_params, write_cluster_csv
+    from app.cli.steps import check_folder, check_output
+    from processing.parallel import TileCluster
+    from processing.tiled_denoise import denoise_store
+
+    params = denoise_params(args)
+    if params.method == "threshold":
+        raise UsageError("--method threshold is per point: run it without tiles.")
+    check_output(args.out)
+    if args.report is not None:
+        check_folder(args.report)
+    total_start = time.perf_counter()
+    with (
+        _input_store(args, "file") as (store, import_seconds),
+        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
+        TileCluster(_cluster_spec(args)) as cluster,
+    ):
+        cluster_info = cluster.describe()
+        tiled = denoise_store(
+            cluster, store, Path(scratch) / "out", params,
+            sample_points=args.sample, drop=args.drop, seed=args.seed,
+        )  # fmt: skip
+        start = time.perf_counter()
+        out = _write_store(tiled.store, args.out)
+        write_seconds = time.perf_counter() - start
+        n_tiles = len(store.tile_ids)
+    model = tiled.model
+    rows = cluster_rows(model.clusters, tiled.dropped)
+    for row in rows:
+        # The model's table counts the sample; the run counts every point.
+        row["count"] = tiled.counts.get(row["cluster"], 0)
+        row["share"] = row["count"] / max(tiled.points_in, 1)
+    output: dict[str, Any] = {
+        "file": str(Path(args.file or args.store)),
+        "store": args.store,
+        "points": tiled.points_in,
+        "sample_points": tiled.sample_points,
+        "method": model.method,
+        "features": list(model.features.names),
+        "clusters": rows,
+        "metrics": None if model.metrics is None else model.metrics.as_dict(),
+        "suggested_drop": list(model.suggested_drop),
+        "dropped_clusters": sorted(tiled.dropped),
+        "kept": tiled.points_out,
+        "dropped": tiled.points_in - tiled.points_out,
+        "out": str(out),
+        "tiles": n_tiles,
+        "failed_tiles": tiled.failed,
+        "cluster": cluster_info.status_text(),
+        "workers": cluster_info.workers,
+        "read_seconds": import_seconds,
+        "write_seconds": write_seconds,
+        "timings": dict(tiled.seconds),
+    }
+    if args.report is not None:
+        output["report"] = write_cluster_csv(rows, model.features.names, args.report)
+    output["seconds"] = time.perf_counter() - total_start
+    return output

@@ -65,7 +65,7 @@ from processing.denoise.features import (
     compute_features,
     default_features,
 )
-from processing.denoise.vae import VaeParams, train_vae
+from processing.denoise.vae import TrainedVae, VaeParams, train_vae
 from processing.errors import InvalidParameterError
 from processing.progress import (
     CancelFlag,
@@ -197,6 +197,9 @@ class DenoiseResult:
         ``clustering``, ``total``.
     centres
         (K, 2) latent cluster centres (None for ``"threshold"``).
+    vae
+        The trained :class:`~processing.denoise.vae.TrainedVae` (None for
+        ``"threshold"``): tiled denoising encodes the other tiles with it.
     """
 
     method: str
@@ -209,6 +212,7 @@ class DenoiseResult:
     loss_history: tuple[float, ...]
     timings: dict[str, float]
     centres: np.ndarray | None = None
+    vae: TrainedVae | None = None
 
     @property
     def n_clusters(self) -> int:
@@ -496,4 +500,5 @@ def denoise(
         loss_history=vae.loss_history,
         timings=timings,
         centres=clustering.centres,
+        vae=vae,
     )

@@ -88,6 +88,14 @@ class TrainParams:
         torch CPU threads (the target laptop has 2 cores).
     device
         torch device.
+    initial_weights
+        Checkpoint to start from (same architecture, classes and inputs) instead of
+        random weights: continues a run that was stopped, or fine-tunes a model.
+    first_epoch
+        Number of the first epoch; with ``initial_weights`` from a stopped run, the
+        epoch after its last, so the learning rate carries on where it stopped
+        (``learning_rate * lr_decay ** (first_epoch - 1)``) and the crops differ
+        from the first run's.
     """
 
     architecture: str = "randlanet"
@@ -105,6 +113,8 @@ class TrainParams:
     seed: int = 0
     threads: int = 2
     device: str = "cpu"
+    initial_weights: str | None = None
+    first_epoch: int = 1
 
     def __post_init__(self) -> None:
         if self.architecture not in ARCHITECTURES:
@@ -131,6 +141,8 @@ class TrainParams:
             )
         if self.threads < 1:
             raise InvalidParameterError(f"threads must be >= 1, got {self.threads}.")
+        if self.first_epoch < 1:
+            raise InvalidParameterError(f"first_epoch must be >= 1, got {self.first_epoch}.")
         if self.features is not None:
             FeatureSpec(("xyz", *[f for f in self.features if f != "xyz"]))
 
@@ -367,11 +379,19 @@ def train_model(
                 f"Layer '{cloud.name}' has no label field '{labels_field}' (label fields: {fields})."
             )
     start = time.perf_counter()
-    rng = np.random.default_rng(params.seed)
-    torch.manual_seed(params.seed)
+    # A continued run draws other crops than the run it continues (same seed otherwise).
+    rng = np.random.default_rng(
+        params.seed if params.first_epoch == 1 else [params.seed, params.first_epoch]
+    )
+    torch.manual_seed(params.seed + params.first_epoch - 1)
+    initial = _initial_model(params)
+    if initial is not None and table is None:
+        table = initial.table
     table = _table_for(clouds, labels_field, ignore_codes, class_colours, table)
     n_classes = table.n_classes
-    if params.features is None:
+    if initial is not None:
+        spec = FeatureSpec(tuple(initial.card.features))
+    elif params.features is None:
         specs = [FeatureSpec.for_cloud(c) for c in clouds]
         common = [n for n in specs[0].names if all(n in s.names for s in specs)]
         spec = FeatureSpec(tuple(common))
@@ -393,13 +413,18 @@ def train_model(
     config_network = build_network(
         params.architecture, {"in_channels": spec.n_channels, "n_classes": n_classes}
     )
+    if initial is not None:
+        _check_compatible(initial, config_network, table, params)
+        config_network.load_state_dict(initial.network.state_dict())
     device = torch.device(params.device)
     network = config_network.to(device)
     weights = _class_weight_tensor(params, train, n_classes)
     loss_fn = torch.nn.CrossEntropyLoss(
         weight=None if weights is None else weights.to(device), ignore_index=-1
     )
-    optimiser = torch.optim.Adam(network.parameters(), lr=params.lr)
+    optimiser = torch.optim.Adam(
+        network.parameters(), lr=params.lr * params.lr_decay ** (params.first_epoch - 1)
+    )
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimiser, gamma=params.lr_decay)
     batch_size = params.batch
     crops = params.crops_per_epoch or max(
@@ -429,8 +454,16 @@ def train_model(
         "train_points": int(train.n_points),
         "val_points": int(val.n_points) if val is not None else 0,
     }
+    if initial is not None:
+        card_training["initial_weights"] = {
+            "path": str(params.initial_weights),
+            "command": initial.card.training.get("command", ""),
+            "best_epoch": initial.card.training.get("best_epoch"),
+            "history": initial.card.training.get("history", []),
+        }
     try:
-        for epoch in range(1, params.epochs + 1):
+        last_epoch = params.first_epoch + params.epochs - 1
+        for epoch in range(params.first_epoch, last_epoch + 1):
             epoch_start = time.perf_counter()
             network.train()
             losses, correct, seen = [], 0, 0
@@ -463,8 +496,9 @@ def train_model(
                     on_batch(epoch, b + 1, n_batches, losses[-1], accuracy)
                 report(
                     progress,
-                    ((epoch - 1) * n_batches + b + 1) / (params.epochs * n_batches),
-                    f"Epoch {epoch}/{params.epochs}, batch {b + 1}/{n_batches}: "
+                    ((epoch - params.first_epoch) * n_batches + b + 1)
+                    / (params.epochs * n_batches),
+                    f"Epoch {epoch}/{last_epoch}, batch {b + 1}/{n_batches}: "
                     f"loss {losses[-1]:.3f}, accuracy {accuracy:.3f}",
                 )
             lr = optimiser.param_groups[0]["lr"]
@@ -540,6 +574,32 @@ def train_model(
         seconds=seconds,
         checkpoint=checkpoint,
     )
+
+
+def _initial_model(params: TrainParams) -> SemanticModel | None:
+    if params.initial_weights is None:
+        return None
+    from processing.semantic.checkpoint import load_checkpoint
+
+    model = load_checkpoint(params.initial_weights)
+    if model.architecture != params.architecture:
+        raise InvalidParameterError(
+            f"{params.initial_weights} holds a {model.architecture} model, "
+            f"not {params.architecture}."
+        )
+    return model
+
+
+def _check_compatible(initial: SemanticModel, network, table: ClassTable, params) -> None:
+    if tuple(initial.table.codes) != tuple(table.codes):
+        raise InvalidParameterError(
+            f"{params.initial_weights} predicts classes {list(initial.table.codes)}, "
+            f"not the training classes {list(table.codes)}."
+        )
+    if initial.network.config != network.config:
+        raise InvalidParameterError(
+            f"{params.initial_weights} was built as {initial.network.config}, not {network.config}."
+        )
 
 
 def _card(

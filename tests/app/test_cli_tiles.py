@@ -131,3 +131,43 @@ def test_tiled_usage_errors_are_one_line(files, store, tmp_path, capsys):
         "--out", tmp_path / "x.laz",
     )  # fmt: skip
     assert code == 2 and "tile store" in err
+
+
+def test_tiled_classify_labels_every_point_of_the_store(tmp_path, capsys):
+    pytest.importorskip("torch")
+    from processing.semantic.scenes import generate_scene
+
+    scene = generate_scene("site", 40_000, rng=9000)
+    scan = write_scan(scene, tmp_path / "site.laz")
+    target = tmp_path / "site.zarr"
+    assert cli.main(["import", str(scan), "--store", str(target), "--tile", "30"]) == 0
+    result = run_json(
+        capsys, "classify", "--store", target, "--workers", "2", "--out", tmp_path / "out.laz"
+    )
+    assert result["points"] == 40_000 and result["tiles"] >= 2 and not result["failed_tiles"]
+    written = read_scan(tmp_path / "out.laz")
+    labels = np.asarray(written.fields["classification"])
+    counts = {row["code"]: row["points"] for row in result["classes"]}
+    assert {int(c): int(n) for c, n in zip(*np.unique(labels, return_counts=True))} == {
+        c: n for c, n in counts.items() if n
+    }
+    # The labels are those of the site model: ground is most of a site scan.
+    assert counts[2] > 0.3 * len(labels)
+
+
+def test_tiled_denoise_writes_the_kept_points_and_the_report(tmp_path, capsys):
+    from processing.denoise.synthetic import NOISE, TRUTH, generate_noisy_facade
+
+    facade = generate_noisy_facade(30_000, noise_share=0.1, rng=11)
+    scan = write_scan(facade, tmp_path / "facade.laz")
+    result = run_json(
+        capsys, "denoise", scan, "--workers", "2", "--tile", "8", "--epochs", "12",
+        "--sample", "20000", "--out", tmp_path / "clean.laz", "--report", tmp_path / "c.csv",
+    )  # fmt: skip
+    assert result["points"] == 30_000 and result["tiles"] >= 2
+    assert sum(row["count"] for row in result["clusters"]) == 30_000
+    kept = read_scan(tmp_path / "clean.laz")
+    assert len(kept) == result["kept"] < 30_000
+    noise_left = np.count_nonzero(kept.fields[TRUTH] == NOISE)
+    assert noise_left < 0.1 * np.count_nonzero(facade.fields[TRUTH] == NOISE)
+    assert (tmp_path / "c.csv").read_text().startswith("cluster,count")
