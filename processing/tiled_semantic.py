@@ -138,7 +138,10 @@ def _classify_task(
     model = _worker_model(model_reference)
     cloud, core, ids = store.read_with_halo(tile_id, halo)
     result = classify_cloud(cloud, model, params, rng=_tile_seed(seed, tile_id))
-    own = np.flatnonzero(core)
+    # The tile's points in its stored order (the halo read is sorted by point id), so
+    # the output has the input's tiles point for point and a view of one colours the other.
+    core_positions = np.flatnonzero(core)
+    own = core_positions[np.searchsorted(ids[core_positions], store.point_ids(tile_id))]
     tile = (
         cloud.select(own)
         .with_field(label_field, result.labels[own], class_names=result.table.names)

@@ -61,6 +61,7 @@ class LodView(QObject):
         self.coarse: LodSelection | None = None
         self.fine: LodSelection | None = None
         self._values: np.ndarray = lod.source[:, 2]
+        self._rgb: np.ndarray | None = None
         self._title = "Height z (m)"
         self._cmap = "viridis"
         self._clim = self._robust_clim(self._values)
@@ -100,9 +101,20 @@ class LodView(QObject):
                 f"The view's colours need {len(self.lod):,} values, got {len(values):,}."
             )
         self._values = values
+        self._rgb = None
         self._title = title
         self._cmap = cmap
         self._clim = clim if clim is not None else self._robust_clim(values)
+        self._draw(self.coarse_key, self.coarse, visible=False)
+        self._draw(self.fine_key, self.fine, visible=self.visible)
+        self._emit_drawn()
+
+    def set_colours(self, rgb: np.ndarray) -> None:
+        """Colour by (N, 3) uint8 ``rgb`` in the original point order (class colours) and redraw."""
+        rgb = np.asarray(rgb, dtype=np.uint8)
+        if rgb.shape != (len(self.lod), 3):
+            raise ValueError(f"The view's colours need ({len(self.lod):,}, 3), got {rgb.shape}.")
+        self._rgb = rgb
         self._draw(self.coarse_key, self.coarse, visible=False)
         self._draw(self.fine_key, self.fine, visible=self.visible)
         self._emit_drawn()
@@ -149,6 +161,11 @@ class LodView(QObject):
         points = selection.points()
         if self.offset is not None:
             points += self.offset
+        if self._rgb is not None:
+            self.viewport.show_cloud(
+                key, points, rgb=selection.take(self._rgb), visible=visible, reset_camera=False
+            )
+            return
         self.viewport.show_cloud(
             key,
             points,

@@ -117,6 +117,8 @@ class TilesPanel(QWidget):
     import_requested = Signal()
     distance_requested = Signal()
     outliers_requested = Signal()
+    classify_requested = Signal()
+    denoise_requested = Signal()
     export_requested = Signal()
     cancel_requested = Signal()
     settings_requested = Signal()
@@ -158,6 +160,20 @@ class TilesPanel(QWidget):
             "Statistical outlier removal (Preprocess panel's k and α) tile by tile on Dask; "
             "the cleaned store becomes the viewed project."
         )
+        self.button_classify = QPushButton("Classify (tiled)", objectName="button_tiled_classify")
+        self.button_classify.setToolTip(
+            "Semantic classes with the Semantic panel's model, tile by tile on Dask (each "
+            "tile with a halo of one inference crop); the labelled store becomes the project."
+        )
+        self.button_denoise = QPushButton("Denoise (tiled)", objectName="button_tiled_denoise")
+        self.button_denoise.setToolTip(
+            "VAE denoising: features tile by tile on Dask, the VAE and clustering fitted on "
+            "a sample, every tile assigned and its noise clusters dropped; the cleaned store "
+            "becomes the project."
+        )
+        self.label_classes = QLabel("", objectName="label_tiled_classes")
+        self.label_classes.setWordWrap(True)
+        self.label_classes.setVisible(False)
         self.button_export = QPushButton("Export LAZ…", objectName="button_tiled_export")
         self.button_export.setToolTip("Write the viewed tiled project to one LAS/LAZ file.")
         self.button_cancel = QPushButton("Cancel", objectName="button_tiled_cancel")
@@ -166,6 +182,8 @@ class TilesPanel(QWidget):
         self.button_import.clicked.connect(self.import_requested)
         self.button_distance.clicked.connect(self.distance_requested)
         self.button_outliers.clicked.connect(self.outliers_requested)
+        self.button_classify.clicked.connect(self.classify_requested)
+        self.button_denoise.clicked.connect(self.denoise_requested)
         self.button_export.clicked.connect(self.export_requested)
         self.button_cancel.clicked.connect(self.cancel_requested)
         self.button_settings.clicked.connect(self.settings_requested)
@@ -197,6 +215,10 @@ class TilesPanel(QWidget):
         row.addWidget(self.button_outliers)
         jobs.addLayout(row)
         row = QHBoxLayout()
+        row.addWidget(self.button_classify)
+        row.addWidget(self.button_denoise)
+        jobs.addLayout(row)
+        row = QHBoxLayout()
         row.addWidget(self.button_export)
         row.addWidget(self.button_cancel)
         jobs.addLayout(row)
@@ -204,6 +226,7 @@ class TilesPanel(QWidget):
         jobs.addWidget(self.label_tiles)
         jobs.addWidget(self.list_failed)
         jobs.addWidget(self.label_cluster)
+        jobs.addWidget(self.label_classes)
         layout = QVBoxLayout(self)
         layout.addWidget(view_box)
         layout.addWidget(jobs_box)
@@ -231,6 +254,8 @@ class TilesPanel(QWidget):
         )
         self.button_distance.setEnabled(name is not None)
         self.button_outliers.setEnabled(name is not None)
+        self.button_classify.setEnabled(name is not None)
+        self.button_denoise.setEnabled(name is not None)
         self.button_export.setEnabled(name is not None)
 
     def is_view_checked(self) -> bool:
@@ -290,6 +315,11 @@ class TilesPanel(QWidget):
             else ""
         )
 
+    def set_classes_text(self, text: str) -> None:
+        """Per-class summary of the last tiled classification (empty: hidden)."""
+        self.label_classes.setText(text)
+        self.label_classes.setVisible(bool(text))
+
     def set_cluster_text(self, text: str) -> None:
         self.label_cluster.setText(text)
 
@@ -299,4 +329,6 @@ class TilesPanel(QWidget):
         has_project = self.list_projects.count() > 0
         self.button_distance.setEnabled(not running and has_project)
         self.button_outliers.setEnabled(not running and has_project)
+        self.button_classify.setEnabled(not running and has_project)
+        self.button_denoise.setEnabled(not running and has_project)
         self.button_export.setEnabled(not running and has_project)

@@ -62,6 +62,14 @@ def file_point_count(path) -> int | None:
         return None
 
 
+def class_rgb(codes: np.ndarray, table) -> np.ndarray:
+    """(N, 3) uint8 colours of class ``codes`` (grey for codes the table lacks)."""
+    lookup = np.full((max(256, int(max(table.codes)) + 1), 3), 128, dtype=np.uint8)
+    for code, colour in table.colours.items():
+        lookup[int(code)] = colour
+    return lookup[np.clip(np.asarray(codes, dtype=np.int64), 0, len(lookup) - 1)]
+
+
 def store_dir_for(path: Path) -> Path:
     """A new folder beside ``path`` for its store: ``NAME_tiles`` (``_tiles2``... if taken)."""
     base = path.with_name(f"{path.stem}_tiles")
@@ -92,6 +100,8 @@ class TiledTool(Tool):
     view_ready = Signal(int)  # points in the view
     distance_finished = Signal(object)  # processing.parallel.TiledDistance
     outliers_finished = Signal(object)  # processing.parallel.TiledOutput
+    classified = Signal(object)  # processing.tiled_semantic.TiledClassification
+    denoised = Signal(object)  # processing.tiled_denoise.TiledDenoise
     exported = Signal(str)  # file written
     cluster_started = Signal(str)  # status text
 
@@ -119,6 +129,8 @@ class TiledTool(Tool):
         p.import_requested.connect(self.import_dialog)
         p.distance_requested.connect(self.run_distance)
         p.outliers_requested.connect(self.run_outliers)
+        p.classify_requested.connect(self.run_classify)
+        p.denoise_requested.connect(self.run_denoise)
         p.export_requested.connect(self.export_dialog)
         p.cancel_requested.connect(self.cancel)
         p.settings_requested.connect(self.open_settings)
@@ -508,6 +520,162 @@ class TiledTool(Tool):
             lambda outcome, s=store: self._on_outliers(s, *outcome),
             context,
         )
+
+    def run_classify(self):
+        """Semantic classes of every point of the tiled project (Semantic panel's model).
+
+        The labelled store (``NAME_classified``: the project's fields plus
+        ``classification`` and ``semantic_confidence``) has the project's tiles
+        point for point, so it becomes the project under the same view, which is
+        coloured by the model's class colours; Export writes it with its labels.
+        """
+        from processing.semantic.checkpoint import load_checkpoint
+        from processing.tiled_semantic import classify_store
+
+        if self.store is None:
+            self.controller.status_message.emit("Import a tiled project first.", 4000)
+            return None
+        if self.busy():
+            return None
+        context = f"Classifying the tiled project '{self.store.name}'"
+        try:
+            model = load_checkpoint(self.window.semantic_tool.model_path())
+            spec = self.cluster_spec()
+        except BuildScanError as error:
+            self.controller._report_error(context, error)
+            return None
+        store, lod = self.store, self.lod
+        out = store.path.with_name(f"{store.path.name}_classified")
+        self.panel.reset_tiles(RUNNING)
+        self.panel.set_running(True)
+
+        def job(*, progress=None, cancel=None):
+            report(progress, 0.0, "Starting the Dask cluster")
+            cluster = self._ensure_cluster(spec)
+            result = classify_store(
+                cluster,
+                store,
+                model,
+                out,
+                progress=self._tile_progress(sub_progress(progress, 0.02, 0.9)),
+                cancel=cancel,
+            )
+            report(progress, 0.92, "Colouring the view by class")
+            codes = lod.store_field(result.store, result.field, cancel=cancel)
+            return result, class_rgb(codes, model.table)
+
+        return self._run_tiled(
+            f"Tiled classification of {store.name}",
+            job,
+            lambda outcome, s=store: self._on_classified(s, *outcome),
+            context,
+        )
+
+    def _on_classified(self, source, result, rgb) -> None:
+        if source is not self.store or self.view is None:
+            return
+        self._mark_tiles(source, result.failed)
+        self.store = result.store
+        self.view.set_colours(rgb)
+        self.viewport.set_scalar_bar(None)
+        self.panel.set_project(
+            result.store.name,
+            f"{result.store.n_points:,} points in {len(result.store.tile_ids)} tiles, "
+            f"classes in '{result.field}' · {result.store.path}",
+        )
+        shown = [row for row in result.statistics if row["points"]]
+        shown.sort(key=lambda row: -row["points"])
+        self.panel.set_classes_text(
+            "Classes: " + ", ".join(f"{row['name']} {row['share']:.1%}" for row in shown)
+        )
+        failed = f", {len(result.failed)} tile(s) failed" if result.failed else ""
+        self.controller.status_message.emit(
+            f"Tiled classification of {source.name}: {sum(result.counts.values()):,} points "
+            f"in {len(shown)} classes ({result.seconds:.1f} s{failed}).",
+            8000,
+        )
+        self.classified.emit(result)
+
+    def run_denoise(self):
+        """VAE denoising of the tiled project (Denoise panel's method, clusters, epochs).
+
+        Features come tile by tile, the VAE and clustering from a sample, then
+        every tile is assigned and its suggested noise clusters are dropped; the
+        cleaned store (``NAME_denoised``) becomes the viewed project.
+        """
+        from dataclasses import replace
+
+        from processing.lod import build_store_lod
+        from processing.tiled_denoise import denoise_store
+
+        if self.store is None:
+            self.controller.status_message.emit("Import a tiled project first.", 4000)
+            return None
+        if self.busy():
+            return None
+        context = f"Denoising the tiled project '{self.store.name}'"
+        try:
+            params = replace(self.window.denoise_tool.params(), features=())
+            if params.method == "threshold":
+                params = replace(params, method="kmeans")
+            seed = int(self.state.parameters("denoise").get("seed", 0))
+            spec = self.cluster_spec()
+        except BuildScanError as error:
+            self.controller._report_error(context, error)
+            return None
+        store = self.store
+        out = store.path.with_name(f"{store.path.name}_denoised")
+        self.panel.reset_tiles(RUNNING)
+        self.panel.set_running(True)
+
+        def job(*, progress=None, cancel=None):
+            report(progress, 0.0, "Starting the Dask cluster")
+            cluster = self._ensure_cluster(spec)
+            result = denoise_store(
+                cluster,
+                store,
+                out,
+                params,
+                seed=seed,
+                progress=self._tile_progress(sub_progress(progress, 0.02, 0.85)),
+                cancel=cancel,
+            )
+            lod = build_store_lod(
+                result.store, progress=sub_progress(progress, 0.85, 1.0), cancel=cancel
+            )
+            return result, lod
+
+        return self._run_tiled(
+            f"Tiled denoising of {store.name}",
+            job,
+            lambda outcome, s=store: self._on_denoised(s, *outcome),
+            context,
+        )
+
+    def _on_denoised(self, source, result, lod) -> None:
+        if source is not self.store:
+            return
+        self._show_store(result.store, lod)
+        self.panel.set_tiles(
+            source.grid.shape, {tid: source.grid.parse(tid) for tid in source.tile_ids}
+        )
+        self._mark_tiles(source, result.failed)
+        removed = result.points_in - result.points_out
+        self.controller.status_message.emit(
+            f"Tiled denoising: {removed:,} of {result.points_in:,} points in "
+            f"{len(result.dropped)} noise cluster(s) removed ({result.seconds['total']:.1f} s"
+            + (f", {len(result.failed)} tile(s) failed" if result.failed else "")
+            + ").",
+            8000,
+        )
+        self.denoised.emit(result)
+
+    def _mark_tiles(self, source, failed: dict) -> None:
+        for tile_id in source.tile_ids:
+            if tile_id in failed:
+                self.panel.set_tile_status(tile_id, FAILED, failed[tile_id])
+            else:
+                self.panel.set_tile_status(tile_id, DONE)
 
     def _run_tiled(self, name: str, job, returned, context: str):
         """Run a per-tile job; the tile grid stops 'running' when it ends, resets on Cancel."""

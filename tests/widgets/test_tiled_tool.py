@@ -247,3 +247,56 @@ def test_a_wheel_zoom_is_one_interaction_that_ends_when_the_wheel_rests(qtbot, o
     view = viewport.camera_view()
     assert view["planes"].shape == (4, 4) and view["pixel_angle"] > 0
     viewport.close()
+
+
+def test_a_tiled_site_is_classified_in_class_colours_then_denoised(
+    qtbot, window, tool, settings, monkeypatch, tmp_path
+):
+    pytest.importorskip("torch")
+    from app.tools.tiled import class_rgb
+    from processing.io import write_scan
+    from processing.semantic.checkpoint import SHIPPED_WEIGHTS, load_checkpoint
+    from processing.semantic.scenes import generate_scene
+
+    settings.set_large_file_points(30_000)
+    settings.set_cluster({"mode": "local", "workers": 2, "tile_size": 30.0})
+    path = write_scan(generate_scene("site", 60_000, rng=9000), tmp_path / "site.laz")
+    answer(monkeypatch, QMessageBox.StandardButton.Yes)
+    with qtbot.waitSignal(tool.view_ready, timeout=60_000):
+        window.open_files([path])
+    wait_idle(qtbot, window)
+    source = tool.store
+    assert source.n_points == 60_000 and len(source.tile_ids) >= 2
+
+    with qtbot.waitSignal(tool.classified, timeout=180_000) as caught:
+        tool.run_classify()
+    wait_idle(qtbot, window)
+    result = caught.args[0]
+    assert result.ok and sum(result.counts.values()) == 60_000
+    # The labelled store is the project now, under the same view, in class colours.
+    assert tool.store.path.name == "site_tiles_classified"
+    assert "classification" in tool.store.fields
+    table = load_checkpoint(SHIPPED_WEIGHTS["site"]).table
+    codes = tool.lod.store_field(tool.store, "classification")
+    assert np.array_equal(tool.view._rgb, class_rgb(codes, table))
+    assert np.bincount(codes, minlength=256)[2] == result.counts[2] > 20_000  # ground
+    text = tool.panel.label_classes.text()
+    assert text.startswith("Classes: Ground") and tool.panel.label_classes.isVisible()
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    tool.show_dock(tool.dock)
+    qtbot.wait(200)
+    window.viewport.render_now()
+    window.grab().save(str(SHOTS / "tiled_classified.png"))
+
+    # The Denoise panel's method, clusters and epochs are used.
+    window.state.set_parameters("denoise", epochs=5)
+    with qtbot.waitSignal(tool.denoised, timeout=180_000) as caught:
+        tool.run_denoise()
+    wait_idle(qtbot, window)
+    denoised = caught.args[0]
+    assert denoised.ok and sum(denoised.counts.values()) == 60_000
+    assert tool.store.path.name == "site_tiles_classified_denoised"
+    assert tool.store.n_points == denoised.points_out < 60_000
+    assert len(tool.lod) == denoised.points_out
+    # The labels travel with the kept points.
+    assert "classification" in tool.store.fields and "denoise_cluster" in tool.store.fields
