@@ -993,6 +993,7 @@ def export_las(
     path: str | Path,
     *,
     label_field: str | None = None,
+    transform: np.ndarray | None = None,
     progress: ProgressCallback | None = None,
     cancel: CancelFlag | None = None,
 ) -> Path:
@@ -1002,7 +1003,8 @@ def export_las(
     whole-unit offsets below the minimum, ``classification`` from
     ``label_field`` (or the ``classification`` field), colour in 16 bits,
     other numeric fields as extra bytes. Memory: one tile. The file is
-    written atomically.
+    written atomically. ``transform`` (4 x 4, global coordinates, e.g. a
+    registration's) moves every point on the way out; the store is unchanged.
     """
     import laspy
 
@@ -1038,6 +1040,21 @@ def export_las(
     )
     header = laspy.LasHeader(point_format=point_format, version=version)
     lo, hi = store.global_bounds()
+    # In the store's local frame (same shift): local' = R local + (R shift + t - shift).
+    local_move = None
+    if transform is not None:
+        matrix = np.asarray(transform, dtype=np.float64)
+        if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
+            raise ScanWriteError(
+                target, f"the transform must be a finite 4 x 4 matrix, got {matrix.shape}."
+            )
+        rotation, translation = matrix[:3, :3], matrix[:3, 3]
+        local_move = (rotation, rotation @ store.shift + translation - store.shift)
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
+        moved = corners @ rotation.T + translation
+        lo, hi = moved.min(axis=0), moved.max(axis=0)
     offsets = np.floor(lo)
     scale = DEFAULT_SCALE
     while np.any((hi - offsets) / scale >= 2**31 - 1):
@@ -1071,6 +1088,8 @@ def export_las(
         for done, tid in enumerate(store.tile_ids, start=1):
             check_cancel(cancel)
             cloud = store.read_tile(tid)
+            if local_move is not None:
+                cloud = cloud.with_points(cloud.points @ local_move[0].T + local_move[1])
             record = laspy.ScaleAwarePointRecord.zeros(len(cloud), header=header)
             for axis, raw in enumerate(("X", "Y", "Z")):
                 record[raw] = np.rint((cloud.points[:, axis] - local_offset[axis]) / scale).astype(

@@ -119,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
         "writes the classes as field 'building_class' (LAS/LAZ: classification) and "
         "'plane_id'. Omitted --distance/--heights are suggested from the data.",
     )
-    planes.add_argument("file", metavar="FILE")
+    planes.add_argument("file", metavar="FILE", nargs="?", help="scan file (or --store DIR)")
     planes.add_argument(
         "--distance",
         type=positive_float,
@@ -177,6 +177,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--suggest", action="store_true", help="report thresholds suggested from the data"
     )
     planes.add_argument("--out", required=True, metavar="OUT", help="output scan file")
+    planes.add_argument(
+        "--sample",
+        type=positive_int,
+        default=2_000_000,
+        metavar="N",
+        help="tiled runs: RANSAC runs on a uniform sample of N points, then every point of "
+        "every tile gets its plane (default 2000000)",
+    )
+    add_tiled_options(planes)
     planes.set_defaults(run=run_planes, summary=summarise_planes)
 
     compare = commands.add_parser(

@@ -15,9 +15,17 @@ from processing.units import UNITS_PER_METRE
 
 
 def run_planes(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.tiles_command import run_planes_tiled, wants_tiled
     from processing.building import BuildingParams, segment_building
     from processing.io import write_scan
     from processing.ransac import PlaneParams
+
+    if wants_tiled(args):
+        return run_planes_tiled(args)
+    if args.file is None:
+        from app.cli.arguments import UsageError
+
+        raise UsageError("give a scan file or --store DIR.")
 
     plane_kwargs = {
         key: value
@@ -149,6 +157,8 @@ def run_planes(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def summarise_planes(result: dict[str, Any]) -> str:
+    if "tiles" in result:
+        return summarise_planes_tiled(result)
     heights = ", ".join(format_number(h) for h in result["heights"]) or "none"
     lines = [
         f"{result['file']}: {result['points']:,} points",
@@ -165,4 +175,20 @@ def summarise_planes(result: dict[str, Any]) -> str:
         )
     lines.append("classes: " + ", ".join(f"{k}: {v:,}" for k, v in result["classes"].items()))
     lines.append(f"wrote {result['out']} ({result['seconds']:.2f} s)")
+    return "\n".join(lines)
+
+
+def summarise_planes_tiled(result: dict[str, Any]) -> str:
+    lines = [
+        f"{result['file']}: {result['points']:,} points in {result['tiles']} tiles; RANSAC on a "
+        f"sample of {result['sample_points']:,}, distance threshold "
+        f"{format_number(result['distance'])} ({result['distance_source']})",
+        f"{len(result['planes'])} planes:",
+    ]
+    for plane in result["planes"]:
+        normal = ", ".join(f"{v:+.3f}" for v in plane["normal"])
+        lines.append(f"  {plane['plane']:>3}: normal ({normal})  {plane['points']:,} points")
+    lines.append(f"on no plane: {result['unassigned']:,}")
+    if result.get("out"):
+        lines.append(f"wrote {result['out']}")
     return "\n".join(lines)

@@ -35,8 +35,10 @@ def add_register_parser(commands, common: argparse.ArgumentParser) -> None:
         "The default 'auto' needs no initial guess. The transform maps global source "
         "coordinates onto global target coordinates.",
     )
-    parser.add_argument("source", metavar="SOURCE", help="scan to move (any readable format)")
-    parser.add_argument("target", metavar="TARGET", help="scan kept fixed")
+    parser.add_argument(
+        "source", metavar="SOURCE", help="scan to move (any readable format, or a tile store)"
+    )
+    parser.add_argument("target", metavar="TARGET", help="scan kept fixed (or a tile store)")
     parser.add_argument("--method", choices=METHOD_CHOICES, default="auto", help="default auto")
     parser.add_argument(
         "--scale",
@@ -51,6 +53,14 @@ def add_register_parser(commands, common: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", metavar="ALIGNED", help="write the moved source scan here")
     parser.add_argument("--matrix", metavar="OUT.txt", help="write the 4x4 transform as text")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (default 0)")
+    parser.add_argument(
+        "--sample",
+        type=positive_int,
+        default=2_000_000,
+        metavar="N",
+        help="a tile store (made by 'import') is registered from a uniform sample of N points "
+        "(default 2000000); --out then moves every point, tile by tile, into a LAS/LAZ",
+    )
     parser.set_defaults(run=run_register, summary=summarise_register)
 
 
@@ -71,21 +81,59 @@ def run_register(args: argparse.Namespace) -> dict[str, Any]:
         check_folder(args.matrix)
     init = read_transform(args.init) if args.init is not None else None
 
-    source = read_input(args.source)
-    target = read_input(args.target)
-    result = register(source, target, args.method, params, init=init, rng=args.seed)
+    source, target = _read_side(args.source), _read_side(args.target)
+    from processing.store import TileStore
 
+    tiled = isinstance(source, TileStore) or isinstance(target, TileStore)
+    moved_store = args.out is not None and isinstance(source, TileStore)
+    if moved_store and Path(args.out).suffix.lower() not in (".las", ".laz"):
+        from app.cli.arguments import UsageError
+
+        raise UsageError("a tile store source is written moved to .las or .laz only.")
     summary: dict[str, Any] = {"source": str(Path(args.source)), "target": str(Path(args.target))}
-    summary.update(result.to_dict())
-    summary.update({"points_source": len(source), "points_target": len(target)})
+    if tiled:
+        from processing.store_global import register_stores
+
+        aligned = register_stores(
+            source, target, args.method, params, sample_points=args.sample, init=init,
+            rng=args.seed,
+        )  # fmt: skip
+        result = aligned.result
+        summary.update(result.to_dict())
+        summary.update(
+            {
+                "points_source": aligned.source_points,
+                "points_target": aligned.target_points,
+                "sampled_source": aligned.source_sampled,
+                "sampled_target": aligned.target_sampled,
+            }
+        )
+    else:
+        result = register(source, target, args.method, params, init=init, rng=args.seed)
+        summary.update(result.to_dict())
+        summary.update({"points_source": len(source), "points_target": len(target)})
     if args.matrix is not None:
         summary["matrix"] = write_transform(args.matrix, result.transform)
     if args.out is not None:
-        from processing.io import write_scan
+        if isinstance(source, TileStore):
+            from processing.store import export_las
 
-        moved = apply_transform(source, result.transform)
-        summary["out"] = write_scan(moved, Path(args.out))
+            summary["out"] = export_las(source, Path(args.out), transform=result.transform)
+        else:
+            from processing.io import write_scan
+
+            moved = apply_transform(source, result.transform)
+            summary["out"] = write_scan(moved, Path(args.out))
     return summary
+
+
+def _read_side(path: str):
+    """A tile store (a folder made by 'import') or a scan file."""
+    from processing.store import TileStore
+
+    if Path(path).is_dir() and (Path(path) / "zarr.json").is_file():
+        return TileStore.open(path)
+    return read_input(path)
 
 
 def summarise_register(result: dict[str, Any]) -> str:

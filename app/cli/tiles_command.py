@@ -423,3 +423,73 @@ def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
         output["report"] = write_cluster_csv(rows, model.features.names, args.report)
     output["seconds"] = time.perf_counter() - total_start
     return output
+
+
+def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
+    """RANSAC planes of a store from a sample, then ``plane_id`` for every point (Dask)."""
+    from app.cli.steps import check_output
+    from processing.parallel import TileCluster
+    from processing.ransac import PlaneParams
+    from processing.store_global import planes_store
+    from processing.units import UNITS_PER_METRE
+
+    if args.heights is not None:
+        raise UsageError(
+            "--heights needs the untiled run (height bands come from the whole building); "
+            "the tiled run writes plane_id."
+        )
+    plane_kwargs = {
+        key: value
+        for key, value in {
+            "confidence": args.confidence,
+            "max_iterations": args.max_iterations,
+            "min_inliers": args.min_inliers,
+            "max_planes": args.max_planes,
+            "min_width": args.min_width,
+        }.items()
+        if value is not None
+    }
+    PlaneParams(**plane_kwargs)
+    check_output(args.out)
+    total_start = time.perf_counter()
+    with (
+        _input_store(args, "file") as (store, import_seconds),
+        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
+        TileCluster(_cluster_spec(args)) as cluster,
+    ):
+        distance, source = args.distance, "given"
+        if distance is None:
+            from processing.thresholds import suggest_thresholds
+
+            sample = store.sample(min(args.sample, 500_000), rng=args.seed, fields=[])
+            suggestion = suggest_thresholds(
+                sample.points,
+                rng=args.seed,
+                units_per_metre=UNITS_PER_METRE[args.units],
+                ground_model=args.ground,
+            )
+            distance, source = float(suggestion.distance_threshold), "suggested"
+        params = PlaneParams(distance_threshold=distance, **plane_kwargs)
+        cluster_info = cluster.describe()
+        tiled = planes_store(
+            cluster, store, Path(scratch) / "out", params, sample_points=args.sample, rng=args.seed
+        )
+        out = _write_store(tiled.store, args.out)
+        n_tiles = len(store.tile_ids)
+    result = tiled.to_dict()
+    result.update(
+        {
+            "file": str(Path(args.file or args.store)),
+            "store": args.store,
+            "points": int(sum(tiled.counts.values())),
+            "distance": distance,
+            "distance_source": source,
+            "tiles": n_tiles,
+            "cluster": cluster_info.status_text(),
+            "workers": cluster_info.workers,
+            "read_seconds": import_seconds,
+            "seconds": time.perf_counter() - total_start,
+            "out": str(out),
+        }
+    )
+    return result

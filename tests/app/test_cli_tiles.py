@@ -171,3 +171,39 @@ def test_tiled_denoise_writes_the_kept_points_and_the_report(tmp_path, capsys):
     noise_left = np.count_nonzero(kept.fields[TRUTH] == NOISE)
     assert noise_left < 0.1 * np.count_nonzero(facade.fields[TRUTH] == NOISE)
     assert (tmp_path / "c.csv").read_text().startswith("cluster,count")
+
+
+def test_tiled_planes_label_every_point_from_a_sample(store, tmp_path, capsys):
+    result = run_json(
+        capsys, "planes", "--store", store, "--workers", "2", "--sample", "40000",
+        "--distance", "0.05", "--max-planes", "8", "--out", tmp_path / "planes.laz",
+    )  # fmt: skip
+    assert result["points"] == 120_000 and 30_000 < result["sample_points"] < 50_000
+    assert result["distance_source"] == "given" and 1 <= len(result["planes"]) <= 8
+    written = read_scan(tmp_path / "planes.laz")
+    plane_id = np.asarray(written.fields["plane_id"])
+    assert len(plane_id) == 120_000
+    for plane in result["planes"]:
+        assert np.count_nonzero(plane_id == plane["plane"]) == plane["points"]
+    assert np.count_nonzero(plane_id < 0) == result["unassigned"]
+    code, _, err = run(capsys, "planes", "--store", store, "--heights", "1", "--out", "x.laz")
+    assert code != 0 and "--heights needs the untiled run" in err
+
+
+def test_a_store_registers_onto_a_scan_from_a_sample(files, store, tmp_path, capsys):
+    result = run_json(
+        capsys, "register", store, files["scan"], "--sample", "30000",
+        "--out", tmp_path / "moved.laz",
+    )  # fmt: skip
+    # The store is the scan itself: the transform is the identity where the scan is
+    # (survey coordinates: a 1e-5 rotation about the origin is metres of translation).
+    transform = np.asarray(result["transform"])
+    assert np.allclose(transform[:3, :3], np.eye(3), atol=1e-4)
+    assert result["points_source"] == 120_000 and result["sampled_source"] < 40_000
+    moved, scan = read_scan(tmp_path / "moved.laz"), read_scan(files["scan"])
+    assert len(moved) == 120_000
+    from scipy.spatial import cKDTree
+
+    # Tile order, not file order: each moved point lies on its original.
+    gap, _ = cKDTree(scan.global_points - scan.shift).query(moved.global_points - scan.shift)
+    assert np.median(gap) < 0.003, np.median(gap)
