@@ -138,10 +138,12 @@ class DistanceMap:
         counts = {"count": int(len(values)), "beyond": int(len(self.distance) - len(values))}
         if not len(values):
             return {"median": None, "mean": None, "p95": None, "max": None, **counts}
+        # One partition for both quantiles (tens of millions of points in a tiled map).
+        median, p95 = np.percentile(values, [50.0, 95.0])
         return {
-            "median": float(np.median(values)),
+            "median": float(median),
             "mean": float(values.mean()),
-            "p95": float(np.percentile(values, 95)),
+            "p95": float(p95),
             "max": float(values.max()),
             **counts,
         }

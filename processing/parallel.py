@@ -139,6 +139,33 @@ def _pin_to_core(dask_worker=None) -> int:
     return core
 
 
+#: Modules every worker imports once when the cluster starts: Open3D alone takes about a
+#: second to import, which each worker would otherwise pay inside its first tile.
+_PRELOAD = (
+    "numpy",
+    "scipy.spatial",
+    "zarr",
+    "open3d",
+    "processing.distance",
+    "processing.preprocess",
+    "processing.store",
+    "processing.tiles",
+)
+
+
+def _preload_modules() -> list[str]:
+    """Import the tile kernels' libraries in this worker; returns those that failed."""
+    import importlib
+
+    missing = []
+    for name in _PRELOAD:
+        try:
+            importlib.import_module(name)
+        except Exception:  # noqa: BLE001 - an optional library a worker lacks
+            missing.append(name)
+    return missing
+
+
 class TileCluster:
     """A Dask client (and local cluster) for tiled work; a context manager.
 
@@ -177,6 +204,9 @@ class TileCluster:
                 self.client = Client(self._cluster, set_as_default=False)
                 if spec.pin_cores:
                     self.client.run(_pin_to_core)
+            # Workers are long-lived: their libraries load once, not in the first tile.
+            with contextlib.suppress(Exception):
+                self.client.run(_preload_modules)
         except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, Dask's own
             self.close()
             where = spec.scheduler or f"a local cluster of {spec.workers} workers"
@@ -274,6 +304,11 @@ class TileRun:
         return not self.failed
 
 
+def _tile_size(store: TileStore, tile_id: TileId) -> int:
+    info = store.tiles.get(tile_id)
+    return int(info.count) if info is not None else 0
+
+
 def map_tiles(
     cluster: TileCluster,
     store: TileStore,
@@ -324,9 +359,18 @@ def map_tiles(
     started = time.perf_counter()
     n_workers = len(client.scheduler_info(n_workers=-1)["workers"])
     token = uuid.uuid4().hex[:8]
+    # Biggest tiles first (Dask runs higher priorities first): the run then ends on small
+    # tiles, so no worker waits long for the last big one (longest-processing-time order).
     futures = {
         client.submit(
-            func, store, tid, *args, key=f"{label}-{tid}-{token}", retries=retries, pure=False
+            func,
+            store,
+            tid,
+            *args,
+            key=f"{label}-{tid}-{token}",
+            retries=retries,
+            pure=False,
+            priority=_tile_size(store, tid),
         ): tid
         for tid in ids
     }
