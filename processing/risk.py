@@ -654,49 +654,113 @@ def find_risk_objects(
 
     objects: list[dict[str, Any]] = []
     if len(chosen):
-        component = _voxel_components(cloud.points[chosen], params.cluster_distance)
-        check_cancel(cancel)
-        report(progress, 0.3, "Describing objects")
-        order = np.argsort(component, kind="stable")
-        sizes = np.bincount(component)
-        starts = np.r_[0, np.cumsum(sizes)]
-        big = np.flatnonzero(sizes >= params.min_points)
-        cell = params.ground_margin if params.ground_margin > 0 else params.cluster_distance
+        cell = ground_cell(params)
         origin, lowest = _ground_grid(cloud.points, ~selected, cell)
-        for count, group in enumerate(big):
-            check_cancel(cancel)
-            members = chosen[order[starts[group] : starts[group + 1]]]
-            objects.append(
-                _describe(
-                    cloud,
-                    members,
-                    magnitude,
-                    nearest,
-                    labels,
-                    names,
-                    params,
-                    thresholds,
-                    model,
-                    (origin, lowest, cell),
-                )
-            )
-            report(progress, 0.3 + 0.7 * (count + 1) / len(big), "Describing objects")
+        objects = describe_selection(
+            cloud.select(chosen),
+            magnitude[chosen],
+            nearest[chosen] if len(nearest) else nearest,
+            None if labels is None else labels[chosen],
+            names,
+            params,
+            thresholds,
+            model,
+            (origin, lowest, cell),
+            progress=progress,
+            cancel=cancel,
+        )
+        for values in objects:
+            values["indices"] = chosen[values["indices"]]
+    return rank_objects(
+        objects,
+        thresholds,
+        band_counts(bands),
+        dict(distance_map.summary()),
+        points=len(cloud),
+        off_design=int(selected.sum()),
+        progress=progress,
+    )
 
+
+def ground_cell(params: ObjectParams) -> float:
+    """Edge of the ground grid (per-cell lowest z of the points on the design)."""
+    return params.ground_margin if params.ground_margin > 0 else params.cluster_distance
+
+
+def describe_selection(
+    selection: PointCloud,
+    magnitude: np.ndarray,
+    nearest: np.ndarray,
+    labels: np.ndarray | None,
+    names: Mapping[int, str],
+    params: ObjectParams,
+    thresholds: RiskThresholds,
+    model: DesignModel | None,
+    ground: tuple,
+    *,
+    progress: ProgressCallback | None = None,
+    cancel: CancelFlag | None = None,
+) -> list[dict[str, Any]]:
+    """Objects of the selected points alone (``indices`` into ``selection``).
+
+    The grouping and each object's figures depend only on the selected points
+    and the ground grid ``(origin, lowest, cell)``, so a tiled run that gathers
+    the selected points of every tile and merges the tiles' ground grids finds
+    the same objects as the untiled run.
+    """
+    component = _voxel_components(selection.points, params.cluster_distance)
+    check_cancel(cancel)
+    report(progress, 0.3, "Describing objects")
+    order = np.argsort(component, kind="stable")
+    sizes = np.bincount(component)
+    starts = np.r_[0, np.cumsum(sizes)]
+    big = np.flatnonzero(sizes >= params.min_points)
+    objects = []
+    for count, group in enumerate(big):
+        check_cancel(cancel)
+        members = order[starts[group] : starts[group + 1]]
+        objects.append(
+            _describe(
+                selection,
+                members,
+                magnitude,
+                nearest,
+                labels,
+                names,
+                params,
+                thresholds,
+                model,
+                ground,
+            )  # fmt: skip
+        )
+        report(progress, 0.3 + 0.7 * (count + 1) / len(big), "Describing objects")
+    return objects
+
+
+def rank_objects(
+    objects: list[dict[str, Any]],
+    thresholds: RiskThresholds,
+    bands: dict[str, int],
+    summary: dict,
+    *,
+    points: int,
+    off_design: int,
+    progress: ProgressCallback | None = None,
+) -> RiskAnalysis:
+    """The analysis: objects by risk score (then median distance, then size), ids 1, 2, ..."""
     objects.sort(key=lambda o: (-o["risk_score"], -o["distance_median"], -o["n_points"]))
     ranked = tuple(RiskObject(id=rank, **values) for rank, values in enumerate(objects, start=1))
-    summary = dict(distance_map.summary())
+    summary = dict(summary)
     summary.update(
         {
-            "points": len(cloud),
-            "points_off_design": int(selected.sum()),
+            "points": points,
+            "points_off_design": off_design,
             "objects": len(ranked),
             "high_risk_objects": sum(o.risk_level == RISK_HIGH for o in ranked),
         }
     )
     report(progress, 1.0, f"{len(ranked)} objects")
-    return RiskAnalysis(
-        objects=ranked, thresholds=thresholds, bands=band_counts(bands), summary=summary
-    )
+    return RiskAnalysis(objects=ranked, thresholds=thresholds, bands=bands, summary=summary)
 
 
 def _describe(

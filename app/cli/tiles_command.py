@@ -202,27 +202,27 @@ def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
-    import numpy as np
-
     from app.cli.distance_command import read_reference
     from app.cli.steps import check_output
-    from processing.distance import DistanceMap, DistanceParams
+    from processing.distance import DistanceParams
     from processing.models import DesignModel
     from processing.parallel import TileCluster, distance_store
-    from processing.risk import (
-        ObjectParams,
-        RiskThresholds,
-        band_counts,
-        classify_bands,
-        find_risk_objects,
-    )
+    from processing.risk import ObjectParams, RiskThresholds
+    from processing.tiled_risk import risk_objects_store
 
     thresholds = RiskThresholds(*args.thresholds)
     params = DistanceParams(signed=args.signed, max_distance=args.max_distance)
     if args.out is not None:
         check_output(args.out)
-    if args.objects is not None or args.report is not None:
-        raise UsageError("--objects and --report need the untiled run (objects are global).")
+    if args.report is not None:
+        raise UsageError(
+            "--report needs the untiled run (its plan views draw every point); "
+            "--objects writes the object table of a tiled run."
+        )
+    if args.objects is not None:
+        from app.cli.steps import check_folder
+
+        check_folder(args.objects)
     total_start = time.perf_counter()
     with (
         _input_store(args, "scan") as (store, import_seconds),
@@ -236,30 +236,22 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
         tiled = distance_store(cluster, store, reference, params, Path(scratch) / "out")
         result_store = tiled.store
         n_points = result_store.n_points
-        # Objects are connected groups over the whole scan: computed here when it fits.
-        objects: list[dict] = []
-        bands: dict[str, int] = {}
-        if n_points <= _OBJECTS_LIMIT:
-            cloud = result_store.read_all()
-            distances = np.asarray(cloud.fields["distance"])
-            nearest = np.asarray(cloud.fields["nearest_element"])
-            distance_map = DistanceMap(distances, nearest, params.signed)
-            base = cloud.without_field("distance").without_field("nearest_element")
-            model = reference if isinstance(reference, DesignModel) else None
-            analysis = find_risk_objects(
-                base,
-                distance_map,
-                thresholds,
-                ObjectParams(min_distance=thresholds.caution, label_field=args.labels),
-                model=model,
-            )
-            bands = analysis.bands
-            objects = [item.to_row() for item in analysis.objects]
-        else:
-            for tid in result_store.tile_ids:
-                values = result_store.read_arrays(tid, ["distance"])[1]["distance"]
-                for name, count in band_counts(classify_bands(values, thresholds)).items():
-                    bands[name] = bands.get(name, 0) + count
+        # Objects are global: the tiles send their points off the design, grouped here.
+        model = reference if isinstance(reference, DesignModel) else None
+        analysis = risk_objects_store(
+            cluster,
+            result_store,
+            thresholds,
+            ObjectParams(min_distance=thresholds.caution, label_field=args.labels),
+            model=model,
+        )
+        bands = analysis.bands
+        objects = [item.to_row() for item in analysis.objects]
+        objects_csv = None
+        if args.objects is not None:
+            from processing.report import write_objects_csv
+
+            objects_csv = write_objects_csv(analysis, args.objects)
         out = None
         if args.out is not None:
             out = _write_store(_with_bands(result_store, thresholds, scratch), args.out)
@@ -287,11 +279,9 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
     )
     if out is not None:
         result["out"] = str(out)
+    if objects_csv is not None:
+        result["objects_csv"] = str(objects_csv)
     return result
-
-
-#: Most points for which the tiled distance command also finds risk objects in memory.
-_OBJECTS_LIMIT = 20_000_000
 
 
 def _with_bands(store, thresholds, scratch: str):

@@ -103,7 +103,7 @@ def test_a_scan_file_with_workers_is_tiled_on_the_fly(files, tmp_path, capsys):
 def test_tiled_distance_gives_the_untiled_figures(files, store, tmp_path, capsys):
     tiled = run_json(
         capsys, "distance", "--store", store, files["reference"], "--max-distance", "1.0",
-        "--workers", "2", "--out", tmp_path / "d.laz",
+        "--workers", "2", "--out", tmp_path / "d.laz", "--objects", tmp_path / "objects.csv",
     )  # fmt: skip
     plain = run_json(capsys, "distance", files["scan"], files["reference"], "--max-distance", "1.0")
     for key in ("count", "beyond", "points"):
@@ -111,7 +111,11 @@ def test_tiled_distance_gives_the_untiled_figures(files, store, tmp_path, capsys
     for key in ("median", "mean", "p95", "max"):
         assert tiled[key] == pytest.approx(plain[key], abs=1e-9), key
     assert tiled["bands"] == plain["bands"]
-    assert len(tiled["objects"]) == len(plain["objects"])
+    # Objects are grouped over the whole scan from the tiles' off-design points: the same.
+    assert len(tiled["objects"]) == len(plain["objects"]) > 0
+    for a, b in zip(tiled["objects"], plain["objects"], strict=True):
+        assert a["n_points"] == b["n_points"] and a["risk_level"] == b["risk_level"]
+    assert (tmp_path / "objects.csv").read_text().count("\n") == len(plain["objects"]) + 1
     written = read_scan(tmp_path / "d.laz")
     assert {"distance", "risk_band"} <= set(written.fields)
 
