@@ -171,9 +171,9 @@ class TilesPanel(QWidget):
             "a sample, every tile assigned and its noise clusters dropped; the cleaned store "
             "becomes the project."
         )
-        self.label_classes = QLabel("", objectName="label_tiled_classes")
-        self.label_classes.setWordWrap(True)
-        self.label_classes.setVisible(False)
+        self.label_results = QLabel("", objectName="label_tiled_results")
+        self.label_results.setWordWrap(True)
+        self.label_results.setVisible(False)
         self.button_export = QPushButton("Export LAZ…", objectName="button_tiled_export")
         self.button_export.setToolTip("Write the viewed tiled project to one LAS/LAZ file.")
         self.button_cancel = QPushButton("Cancel", objectName="button_tiled_cancel")
@@ -226,7 +226,7 @@ class TilesPanel(QWidget):
         jobs.addWidget(self.label_tiles)
         jobs.addWidget(self.list_failed)
         jobs.addWidget(self.label_cluster)
-        jobs.addWidget(self.label_classes)
+        jobs.addWidget(self.label_results)
         layout = QVBoxLayout(self)
         layout.addWidget(view_box)
         layout.addWidget(jobs_box)
@@ -315,10 +315,10 @@ class TilesPanel(QWidget):
             else ""
         )
 
-    def set_classes_text(self, text: str) -> None:
-        """Per-class summary of the last tiled classification (empty: hidden)."""
-        self.label_classes.setText(text)
-        self.label_classes.setVisible(bool(text))
+    def set_results_text(self, text: str) -> None:
+        """Summary of the last tiled result: classes, or risk objects (empty: hidden)."""
+        self.label_results.setText(text)
+        self.label_results.setVisible(bool(text))
 
     def set_cluster_text(self, text: str) -> None:
         self.label_cluster.setText(text)

@@ -115,6 +115,7 @@ class TiledTool(Tool):
         self.cluster = None
         self.cluster_info = None
         self.distance_result = None
+        self.risk_objects = None
         self._job = None
         self._shut_down = False
         self.events = TileEvents(self)
@@ -391,6 +392,8 @@ class TiledTool(Tool):
         """Distances of every point of the tiled project to the session's design model."""
         from processing.distance import DistanceParams
         from processing.parallel import distance_store
+        from processing.risk import ObjectParams, RiskThresholds
+        from processing.tiled_risk import risk_objects_store
 
         if self.store is None:
             self.controller.status_message.emit("Import a tiled project first.", 4000)
@@ -428,9 +431,20 @@ class TiledTool(Tool):
                 progress=self._tile_progress(sub_progress(progress, 0.02, 0.9)),
                 cancel=cancel,
             )
-            report(progress, 0.92, "Colouring the view by distance")
+            report(progress, 0.9, "Grouping the points off the design into objects")
+            thresholds = RiskThresholds(*self.state.risk_thresholds())
+            objects = risk_objects_store(
+                cluster,
+                result.store,
+                thresholds,
+                ObjectParams(min_distance=thresholds.caution),
+                model=model,
+                progress=sub_progress(progress, 0.9, 0.95),
+                cancel=cancel,
+            )
+            report(progress, 0.95, "Colouring the view by distance")
             values = lod.store_field(result.store, "distance", cancel=cancel)
-            return result, values
+            return result, values, objects
 
         return self._run_tiled(
             f"Tiled distance map of {store.name}",
@@ -439,10 +453,20 @@ class TiledTool(Tool):
             context,
         )
 
-    def _on_distance(self, store, result, values) -> None:
+    def _on_distance(self, store, result, values, objects=None) -> None:
         if store is not self.store or self.view is None:
             return
         self.distance_result = result
+        self.risk_objects = objects
+        if objects is not None:
+            high = objects.summary.get("high_risk_objects", 0)
+            top = ", ".join(
+                f"#{o.id} {o.risk_level} {o.n_points:,} pts" for o in objects.objects[:3]
+            )
+            self.panel.set_results_text(
+                f"Risk objects: {len(objects.objects)} off the design, {high} high risk"
+                + (f" ({top})" if top else "")
+            )
         for tile_id in store.tile_ids:
             if tile_id in result.failed:
                 self.panel.set_tile_status(tile_id, FAILED, result.failed[tile_id])
@@ -585,7 +609,7 @@ class TiledTool(Tool):
         )
         shown = [row for row in result.statistics if row["points"]]
         shown.sort(key=lambda row: -row["points"])
-        self.panel.set_classes_text(
+        self.panel.set_results_text(
             "Classes: " + ", ".join(f"{row['name']} {row['share']:.1%}" for row in shown)
         )
         failed = f", {len(result.failed)} tile(s) failed" if result.failed else ""

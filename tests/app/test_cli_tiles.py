@@ -152,7 +152,8 @@ def test_tiled_classify_labels_every_point_of_the_store(tmp_path, capsys):
     written = read_scan(tmp_path / "out.laz")
     labels = np.asarray(written.fields["classification"])
     counts = {row["code"]: row["points"] for row in result["classes"]}
-    assert {int(c): int(n) for c, n in zip(*np.unique(labels, return_counts=True))} == {
+    codes, found = np.unique(labels, return_counts=True)
+    assert dict(zip(codes.tolist(), found.tolist(), strict=True)) == {
         c: n for c, n in counts.items() if n
     }
     # The labels are those of the site model: ground is most of a site scan.

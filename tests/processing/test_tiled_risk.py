@@ -51,6 +51,8 @@ def test_tiled_risk_objects_equal_the_untiled_ones(site, tmp_path):
 def test_a_store_without_distances_is_refused(site, tmp_path):
     scan, _ = site
     store = store_from_cloud(scan, tmp_path / "in", 50.0)
-    with TileCluster(ClusterSpec(workers=1)) as cluster:
-        with pytest.raises(InvalidParameterError, match="no 'distance' field"):
-            risk_objects_store(cluster, store)
+    with (
+        TileCluster(ClusterSpec(workers=1)) as cluster,
+        pytest.raises(InvalidParameterError, match="no 'distance' field"),
+    ):
+        risk_objects_store(cluster, store)

@@ -138,6 +138,10 @@ def test_a_large_file_imports_as_tiles_shows_a_budgeted_lod_and_gets_a_tiled_dis
     assert counts["done"] == 6 and counts["failed"] == 0
     assert "6 done" in tool.panel.label_tiles.text()
     assert result.summary["median"] < 0.02  # 1 cm noise around the design surfaces
+    # Risk objects are grouped over the whole project: the bare hall has none off the design.
+    assert tool.risk_objects is not None and tool.risk_objects.summary["failed_tiles"] == {}
+    assert sum(tool.risk_objects.bands.values()) == HALL_POINTS
+    assert tool.panel.label_results.text().startswith("Risk objects: ")
     # The view is coloured by distance; the status bar names the cluster.
     assert view._title == "Distance (m)"
     assert tool.label_cluster.isVisible() and "1 worker" in tool.label_cluster.text()
@@ -280,8 +284,8 @@ def test_a_tiled_site_is_classified_in_class_colours_then_denoised(
     codes = tool.lod.store_field(tool.store, "classification")
     assert np.array_equal(tool.view._rgb, class_rgb(codes, table))
     assert np.bincount(codes, minlength=256)[2] == result.counts[2] > 20_000  # ground
-    text = tool.panel.label_classes.text()
-    assert text.startswith("Classes: Ground") and tool.panel.label_classes.isVisible()
+    text = tool.panel.label_results.text()
+    assert text.startswith("Classes: Ground") and tool.panel.label_results.isVisible()
     SHOTS.mkdir(parents=True, exist_ok=True)
     tool.show_dock(tool.dock)
     qtbot.wait(200)
