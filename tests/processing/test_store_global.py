@@ -60,9 +60,13 @@ def test_a_footprint_holds_its_inliers_and_not_the_far_end_of_the_plane():
 
     floor = Plane(np.array([0.0, 0.0, 1.0]), 0.0, 100, 0.01, 1)
     rng = np.random.default_rng(0)
-    inliers = np.column_stack([rng.uniform(0, 10, 2_000), rng.uniform(0, 10, 2_000), np.zeros(2_000)])
+    inliers = np.column_stack(
+        [rng.uniform(0, 10, 2_000), rng.uniform(0, 10, 2_000), np.zeros(2_000)]
+    )
     footprint = PlaneFootprint.of_inliers(floor, inliers, cell=0.6)
-    inside = np.column_stack([rng.uniform(0.5, 9.5, 500), rng.uniform(0.5, 9.5, 500), np.zeros(500)])
+    inside = np.column_stack(
+        [rng.uniform(0.5, 9.5, 500), rng.uniform(0.5, 9.5, 500), np.zeros(500)]
+    )
     assert footprint.contains(inside).all()
     far = np.array([[30.0, 5.0, 0.0], [5.0, -20.0, 0.0], [-3.0, -3.0, 0.0]])
     assert not footprint.contains(far).any()
