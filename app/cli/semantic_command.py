@@ -71,9 +71,9 @@ def add_semantic_parser(commands, common: argparse.ArgumentParser) -> None:
     )
     train.add_argument(
         "--labels",
-        default="classification",
         metavar="FIELD",
-        help="field with the true class codes (default classification)",
+        help="field with the true class codes (default: classification, else the file's "
+        "label field: label, class, semantic, ...)",
     )
     train.add_argument("--out", required=True, metavar="W.pt", help="checkpoint to write")
     train.add_argument("--lr", type=float, metavar="LR", help="learning rate")

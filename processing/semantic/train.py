@@ -43,6 +43,7 @@ from processing.semantic.checkpoint import (
 )
 from processing.semantic.classes import ClassTable
 from processing.semantic.features import FeatureSpec, VoxelCloud, crop_features, voxelise
+from processing.semantic.labels import read_labels
 
 #: RandLA-Net's published schedule (Hu et al. 2020): Adam at 0.01, x0.95 per epoch.
 #: PointNet++ as the facade paper trains it (PAPERS.md §5): 0.001.
@@ -200,8 +201,7 @@ class _Split:
 
 
 def _table_for(
-    clouds: Sequence[PointCloud],
-    labels_field: str,
+    labelled: Sequence[tuple[np.ndarray, dict[int, str], str]],
     ignore_codes: Sequence[int],
     class_colours: Mapping[int, tuple[int, int, int]] | None,
     table: ClassTable | None,
@@ -210,10 +210,11 @@ def _table_for(
         return table
     codes: set[int] = set()
     names: dict[int, str] = {}
-    for cloud in clouds:
-        codes.update(int(c) for c in np.unique(cloud.fields[labels_field]))
-        names.update(cloud.class_names.get(labels_field, {}))
+    for values, value_names, _field in labelled:
+        codes.update(int(c) for c in np.unique(values))
+        names.update(value_names)
     codes -= {int(c) for c in ignore_codes}
+    labels_field = labelled[0][2]
     if not codes:
         raise InvalidParameterError(f"The '{labels_field}' labels hold no class to train on.")
     built = ClassTable.from_codes(codes, names, field_name=labels_field)
@@ -319,7 +320,7 @@ def train_model(
     clouds: Sequence[PointCloud],
     params: TrainParams | None = None,
     *,
-    labels_field: str = CLASSIFICATION,
+    labels_field: str | None = CLASSIFICATION,
     table: ClassTable | None = None,
     ignore_codes: Sequence[int] = (),
     class_colours: Mapping[int, tuple[int, int, int]] | None = None,
@@ -342,7 +343,9 @@ def train_model(
     labels_field
         Field with the true class codes (default LAS ``classification``, so an
         ASPRS-classified LAS trains out of the box and the model predicts the
-        same codes).
+        same codes); None: each cloud's first label field
+        (:data:`~processing.semantic.labels.LABEL_FIELD_CANDIDATES`: a PLY's
+        ``label``, a PCD's ``class``, ...).
     table
         Class table (order = network output); None: the codes present, names
         from the clouds' class names (ASPRS names for ``classification``).
@@ -372,12 +375,8 @@ def train_model(
     clouds = list(clouds)
     if not clouds:
         raise InvalidParameterError("Training needs at least one labelled cloud.")
-    for cloud in clouds:
-        if labels_field not in cloud.fields:
-            fields = ", ".join(cloud.label_field_names()) or "none"
-            raise InvalidParameterError(
-                f"Layer '{cloud.name}' has no label field '{labels_field}' (label fields: {fields})."
-            )
+    # Codes, names and field of every cloud (checked: whole-number class codes).
+    labelled = [read_labels(cloud, labels_field) for cloud in clouds]
     start = time.perf_counter()
     # A continued run draws other crops than the run it continues (same seed otherwise).
     rng = np.random.default_rng(
@@ -387,7 +386,7 @@ def train_model(
     initial = _initial_model(params)
     if initial is not None and table is None:
         table = initial.table
-    table = _table_for(clouds, labels_field, ignore_codes, class_colours, table)
+    table = _table_for(labelled, ignore_codes, class_colours, table)
     n_classes = table.n_classes
     if initial is not None:
         spec = FeatureSpec(tuple(initial.card.features))
@@ -400,9 +399,9 @@ def train_model(
 
     report(progress, 0.0, "Preparing the training data")
     voxels = []
-    for cloud in clouds:
+    for cloud, (codes, _names, _field) in zip(clouds, labelled, strict=True):
         check_cancel(cancel)
-        index = table.to_index(cloud.fields[labels_field])
+        index = table.to_index(codes)
         voxels.append(voxelise(cloud, spec, params.voxel_size, index, n_classes))
     train_voxels, val_voxels = _split_clouds(voxels, params.validation_fraction, rng)
     train = _prepare_split(train_voxels, n_classes)
@@ -449,7 +448,7 @@ def train_model(
     card_training = {
         "data": data_description,
         "command": command,
-        "labels_field": labels_field,
+        "labels_field": labelled[0][2],
         "params": {k: v for k, v in asdict(params).items()},
         "train_points": int(train.n_points),
         "val_points": int(val.n_points) if val is not None else 0,

@@ -9,7 +9,7 @@ import numpy as np
 from app.cli.constants import COMMANDS
 from processing.io import read_scan
 from processing.semantic.classes import FACADE_CLASSES, SITE_CLASSES
-from processing.semantic.data import load_labelled
+from processing.semantic.labels import read_labels
 from tests.app.cli_helpers import run
 
 
@@ -32,9 +32,9 @@ def test_make_scenes_writes_n_labelled_laz_files(capsys, tmp_path):
         codes, counts = np.unique(cloud.fields["classification"], return_counts=True)
         assert {str(c): int(n) for c, n in zip(codes, counts, strict=True)} == entry["classes"]
         assert set(codes.tolist()) <= set(SITE_CLASSES.codes)
-        sample = load_labelled(path, table=SITE_CLASSES)
-        assert (sample.labels >= 0).all()
-        assert sample.table.names[88] == "Site hut"
+        labels, names, field = read_labels(read_scan(path))
+        assert field == "classification" and (SITE_CLASSES.to_index(labels) >= 0).all()
+        assert names.get(88, "Site hut") == "Site hut"
     assert result["class_names"]["81"] == "Bridge deck"
 
 

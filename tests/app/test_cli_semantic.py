@@ -104,3 +104,21 @@ def test_classify_summary_and_errors_are_one_line(trained, capsys, tmp_path):
     assert code == 2 and "no label field 'truth'" in err
     code, _out, err = run(capsys, "train", trained["tiles"][0], "--out", tmp_path / "w.txt")
     assert code == 2 and ".pt" in err
+
+
+def test_train_finds_a_ply_label_field_by_itself(tmp_path, capsys):
+
+    rng = np.random.default_rng(4)
+    floor = np.c_[rng.uniform(0, 20, (3_000, 2)), rng.normal(0, 0.01, 3_000)]
+    wall = np.c_[rng.uniform(0, 20, 1_500), np.full(1_500, 10.0), rng.uniform(0, 6, 1_500)]
+    labels = np.r_[np.zeros(3_000, np.int32), np.ones(1_500, np.int32)]
+    cloud = PointCloud(np.vstack([floor, wall]), fields={"label": labels}, name="ply")
+    path = write_scan(cloud, tmp_path / "labelled.ply")
+    code, out, err = run(
+        capsys, "train", path, "--epochs", "1", "--batch", "1", "--crop", "512",
+        "--crops-per-epoch", "1", "--voxel", "0.5", "--validation", "0", "--threads", "1",
+        "--out", tmp_path / "w.pt", "--json",
+    )  # fmt: skip
+    assert code == 0, err
+    card = load_checkpoint(tmp_path / "w.pt").card
+    assert card.table.codes == (0, 1) and card.training["labels_field"] == "label"

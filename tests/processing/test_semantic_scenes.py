@@ -126,7 +126,7 @@ def test_labels_are_the_class_of_the_triangle_each_point_lies_on(site_scans):
 
 
 def test_ground_is_low_and_decks_stand_on_piers(site_scans):
-    from processing.semantic.data import height_above_ground
+    from processing.semantic.features import height_above_ground
 
     for _model, cloud in site_scans:
         labels = cloud.fields[SEMANTIC_TRUTH]
