@@ -21,6 +21,8 @@ from app.cli.steps import (
 
 
 def run_info(args: argparse.Namespace) -> dict[str, Any]:
+    if Path(args.file).is_dir() and (Path(args.file) / "zarr.json").is_file():
+        return _store_info(args.file)
     start = time.perf_counter()
     cloud = read_input(args.file)
     seconds = time.perf_counter() - start
@@ -42,6 +44,34 @@ def run_info(args: argparse.Namespace) -> dict[str, Any]:
         "class_names": {k: dict(v) for k, v in cloud.class_names.items()},
         "notes": list(cloud.notes),
         "seconds": seconds,
+    }
+
+
+def _store_info(path: str) -> dict[str, Any]:
+    """A tile store's figures from its index alone (no tile is read)."""
+    from processing.store import TileStore
+
+    start = time.perf_counter()
+    store = TileStore.open(path)
+    lo, hi = store.global_bounds()
+    return {
+        "file": str(Path(path)),
+        "format": "tile store",
+        "points": store.n_points,
+        "bounds": {"min": lo, "max": hi},
+        "shift": store.shift,
+        "fields": {
+            name: {"dtype": str(np.dtype(spec["dtype"])), "shape": [store.n_points, *spec["shape"]]}
+            for name, spec in store.fields.items()
+        },
+        "class_field": None,
+        "classes": {},
+        "class_names": {k: dict(v) for k, v in store.class_names.items()},
+        "tiles": len(store.tile_ids),
+        "tile_size": store.grid.tile_size,
+        "sources": store.sources,
+        "notes": [],
+        "seconds": time.perf_counter() - start,
     }
 
 

@@ -212,3 +212,12 @@ def test_a_store_registers_onto_a_scan_from_a_sample(files, store, tmp_path, cap
     # Tile order, not file order: each moved point lies on its original.
     gap, _ = cKDTree(scan.global_points - scan.shift).query(moved.global_points - scan.shift)
     assert np.median(gap) < 0.003, np.median(gap)
+
+
+def test_info_describes_a_store_from_its_index(files, store, capsys):
+    result = run_json(capsys, "info", store)
+    assert result["format"] == "tile store" and result["points"] == 120_000
+    assert result["tiles"] > 4 and result["sources"]
+    assert set(result["fields"]) == set(read_scan(files["scan"]).fields)
+    code, out, _ = run(capsys, "info", store)
+    assert code == 0 and "120,000 points" in out
