@@ -148,6 +148,30 @@ def _input_store(args: argparse.Namespace, file_arg: str):
         yield imported.store, time.perf_counter() - start
 
 
+@contextlib.contextmanager
+def _tiled_run(args: argparse.Namespace, file_arg: str):
+    """(store, import seconds, scratch folder, cluster, cluster info) of one tiled command."""
+    from processing.parallel import TileCluster
+
+    with (
+        _input_store(args, file_arg) as (store, import_seconds),
+        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
+        TileCluster(_cluster_spec(args)) as cluster,
+    ):
+        yield store, import_seconds, Path(scratch), cluster, cluster.describe()
+
+
+def _cluster_figures(n_tiles: int, failed: dict, cluster_info, import_seconds: float) -> dict:
+    """The figures every tiled command reports: tiles, failed tiles, cluster, import time."""
+    return {
+        "tiles": n_tiles,
+        "failed_tiles": failed,
+        "cluster": cluster_info.status_text(),
+        "workers": cluster_info.workers,
+        "read_seconds": import_seconds,
+    }
+
+
 def _write_store(store, out: str) -> Path:
     """LAS/LAZ streamed tile by tile; other formats need the whole cloud in memory."""
     from processing.store import export_las
@@ -162,7 +186,7 @@ def _write_store(store, out: str) -> Path:
 
 def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
     from app.cli.steps import check_output
-    from processing.parallel import TileCluster, preprocess_store
+    from processing.parallel import preprocess_store
     from processing.preprocess import OutlierParams, SmoothingParams, VoxelParams
 
     voxel = VoxelParams(args.voxel) if args.voxel is not None else None
@@ -170,12 +194,7 @@ def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
     smooth = SmoothingParams(sigma=args.smooth) if args.smooth is not None else None
     check_output(args.out)
     total_start = time.perf_counter()
-    with (
-        _input_store(args, "file") as (store, import_seconds),
-        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
-        TileCluster(_cluster_spec(args)) as cluster,
-    ):
-        cluster_info = cluster.describe()
+    with _tiled_run(args, "file") as (store, import_seconds, scratch, cluster, cluster_info):
         output = preprocess_store(
             cluster, store, Path(scratch) / "out", voxel=voxel, sor=sor, smooth=smooth
         )
@@ -189,11 +208,7 @@ def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
         "points_in": output.points_in,
         "points_out": output.points_out,
         "steps": output.steps,
-        "tiles": n_tiles,
-        "failed_tiles": output.failed,
-        "cluster": cluster_info.status_text(),
-        "workers": cluster_info.workers,
-        "read_seconds": import_seconds,
+        **_cluster_figures(n_tiles, output.failed, cluster_info, import_seconds),
         "process_seconds": output.seconds,
         "write_seconds": write_seconds,
         "seconds": time.perf_counter() - total_start,
@@ -206,7 +221,7 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
     from app.cli.steps import check_output
     from processing.distance import DistanceParams
     from processing.models import DesignModel
-    from processing.parallel import TileCluster, distance_store
+    from processing.parallel import distance_store
     from processing.risk import ObjectParams, RiskThresholds
     from processing.tiled_risk import risk_objects_store
 
@@ -224,15 +239,10 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
 
         check_folder(args.objects)
     total_start = time.perf_counter()
-    with (
-        _input_store(args, "scan") as (store, import_seconds),
-        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
-        TileCluster(_cluster_spec(args)) as cluster,
-    ):
+    with _tiled_run(args, "scan") as (store, import_seconds, scratch, cluster, cluster_info):
         if args.labels is not None and args.labels not in store.fields:
             raise UsageError(f"the store has no field '{args.labels}'.")
         reference = read_reference(args.model, store.shift)
-        cluster_info = cluster.describe()
         tiled = distance_store(cluster, store, reference, params, Path(scratch) / "out")
         result_store = tiled.store
         n_points = result_store.n_points
@@ -268,11 +278,7 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
             "thresholds": {"caution": thresholds.caution, "danger": thresholds.danger},
             "bands": bands,
             "objects": objects,
-            "tiles": len(store.tile_ids),
-            "failed_tiles": tiled.failed,
-            "cluster": cluster_info.status_text(),
-            "workers": cluster_info.workers,
-            "read_seconds": import_seconds,
+            **_cluster_figures(len(store.tile_ids), tiled.failed, cluster_info, import_seconds),
             "distance_seconds": tiled.seconds,
             "seconds": time.perf_counter() - total_start,
         }
@@ -301,7 +307,6 @@ def _with_bands(store, thresholds, scratch: str):
 
 def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
     from app.cli.steps import check_output
-    from processing.parallel import TileCluster
     from processing.semantic.checkpoint import load_checkpoint, shipped_weights
     from processing.semantic.inference import InferenceParams
     from processing.tiled_semantic import classify_store
@@ -317,12 +322,7 @@ def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
     # One torch thread per worker: the workers are the parallelism.
     params = InferenceParams(crop_points=args.crop, threads=1)
     total_start = time.perf_counter()
-    with (
-        _input_store(args, "scan") as (store, import_seconds),
-        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
-        TileCluster(_cluster_spec(args)) as cluster,
-    ):
-        cluster_info = cluster.describe()
+    with _tiled_run(args, "scan") as (store, import_seconds, scratch, cluster, cluster_info):
         tiled = classify_store(
             cluster, store, model, Path(scratch) / "out", params, label_field=args.field
         )
@@ -340,11 +340,7 @@ def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
         "halo": tiled.halo,
         "crops": None,
         "missing_features": [],
-        "tiles": n_tiles,
-        "failed_tiles": tiled.failed,
-        "cluster": cluster_info.status_text(),
-        "workers": cluster_info.workers,
-        "read_seconds": import_seconds,
+        **_cluster_figures(n_tiles, tiled.failed, cluster_info, import_seconds),
         "classify_seconds": tiled.seconds,
         "points_per_second": points / max(tiled.seconds, 1e-9),
         "seconds": time.perf_counter() - total_start,
@@ -357,7 +353,6 @@ def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
 def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
     from app.cli.denoise_command import cluster_rows, denoise_params, write_cluster_csv
     from app.cli.steps import check_folder, check_output
-    from processing.parallel import TileCluster
     from processing.tiled_denoise import denoise_store
 
     params = denoise_params(args)
@@ -367,12 +362,7 @@ def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
     if args.report is not None:
         check_folder(args.report)
     total_start = time.perf_counter()
-    with (
-        _input_store(args, "file") as (store, import_seconds),
-        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
-        TileCluster(_cluster_spec(args)) as cluster,
-    ):
-        cluster_info = cluster.describe()
+    with _tiled_run(args, "file") as (store, import_seconds, scratch, cluster, cluster_info):
         tiled = denoise_store(
             cluster, store, Path(scratch) / "out", params,
             sample_points=args.sample, drop=args.drop, seed=args.seed,
@@ -401,11 +391,7 @@ def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
         "kept": tiled.points_out,
         "dropped": tiled.points_in - tiled.points_out,
         "out": str(out),
-        "tiles": n_tiles,
-        "failed_tiles": tiled.failed,
-        "cluster": cluster_info.status_text(),
-        "workers": cluster_info.workers,
-        "read_seconds": import_seconds,
+        **_cluster_figures(n_tiles, tiled.failed, cluster_info, import_seconds),
         "write_seconds": write_seconds,
         "timings": dict(tiled.seconds),
     }
@@ -418,7 +404,6 @@ def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
 def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
     """RANSAC planes of a store from a sample, then ``plane_id`` for every point (Dask)."""
     from app.cli.steps import check_output
-    from processing.parallel import TileCluster
     from processing.ransac import PlaneParams
     from processing.store_global import planes_store
     from processing.units import UNITS_PER_METRE
@@ -442,11 +427,7 @@ def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
     PlaneParams(**plane_kwargs)
     check_output(args.out)
     total_start = time.perf_counter()
-    with (
-        _input_store(args, "file") as (store, import_seconds),
-        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
-        TileCluster(_cluster_spec(args)) as cluster,
-    ):
+    with _tiled_run(args, "file") as (store, import_seconds, scratch, cluster, cluster_info):
         distance, source = args.distance, "given"
         if distance is None:
             from processing.thresholds import suggest_thresholds
@@ -460,7 +441,6 @@ def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
             )
             distance, source = float(suggestion.distance_threshold), "suggested"
         params = PlaneParams(distance_threshold=distance, **plane_kwargs)
-        cluster_info = cluster.describe()
         tiled = planes_store(
             cluster, store, Path(scratch) / "out", params, sample_points=args.sample, rng=args.seed
         )
@@ -474,10 +454,7 @@ def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
             "points": int(sum(tiled.counts.values())),
             "distance": distance,
             "distance_source": source,
-            "tiles": n_tiles,
-            "cluster": cluster_info.status_text(),
-            "workers": cluster_info.workers,
-            "read_seconds": import_seconds,
+            **_cluster_figures(n_tiles, tiled.failed, cluster_info, import_seconds),
             "seconds": time.perf_counter() - total_start,
             "out": str(out),
         }
