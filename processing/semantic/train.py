@@ -386,6 +386,13 @@ def train_model(
     initial = _initial_model(params)
     if initial is not None and table is None:
         table = initial.table
+        present = set().union(*(np.unique(codes).tolist() for codes, _, _ in labelled))
+        extra = sorted(present - set(table.codes) - {int(c) for c in ignore_codes})
+        if extra:
+            raise InvalidParameterError(
+                f"{params.initial_weights} predicts classes {list(table.codes)}; the training "
+                f"data also has {extra} (leave them out with ignore codes, or start afresh)."
+            )
     table = _table_for(labelled, ignore_codes, class_colours, table)
     n_classes = table.n_classes
     if initial is not None:
@@ -459,6 +466,8 @@ def train_model(
             "command": initial.card.training.get("command", ""),
             "best_epoch": initial.card.training.get("best_epoch"),
             "history": initial.card.training.get("history", []),
+            # The run it continued, if any: the card keeps the whole lineage.
+            "initial_weights": initial.card.training.get("initial_weights"),
         }
     try:
         last_epoch = params.first_epoch + params.epochs - 1

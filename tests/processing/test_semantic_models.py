@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -400,3 +402,31 @@ def test_training_cancel_and_bad_input():
         TrainParams(epochs=0)
     with pytest.raises(InvalidParameterError):
         TrainParams(architecture="pointnet")
+
+
+def test_a_stopped_run_continues_from_its_checkpoint(overfitted, tmp_path):
+    cloud, result, _ = overfitted
+    trained = load_checkpoint(result.checkpoint)
+    before = compare_labels(
+        classify_cloud(cloud, trained, InferenceParams(threads=1)).labels,
+        cloud.fields[CLASSIFICATION],
+    ).overall_accuracy
+    params = _overfit_params(
+        epochs=1, lr_decay=0.5, initial_weights=str(result.checkpoint), first_epoch=21
+    )
+    continued = train_model([cloud], params, out=tmp_path / "more.pt", command="more")
+    record = continued.history[0]
+    # Epoch numbering and the learning-rate schedule carry on where the run stopped.
+    assert record.epoch == 21
+    assert record.learning_rate == pytest.approx(0.003 * 0.5**20)
+    # It starts from the trained weights, not random ones: already accurate in its first epoch.
+    assert record.train_accuracy > 0.9 and before > 0.95
+    card = load_checkpoint(tmp_path / "more.pt").card
+    lineage = card.training["initial_weights"]
+    assert lineage["command"] == "test" and len(lineage["history"]) == 20
+    # Another class table or other inputs are refused.
+    relabelled = cloud.with_field(CLASSIFICATION, cloud.fields[CLASSIFICATION] + 1)
+    with pytest.raises(InvalidParameterError, match="predicts classes"):
+        train_model([relabelled], params)
+    with pytest.raises(InvalidParameterError, match="pointnet2|randlanet"):
+        train_model([cloud], replace(params, architecture="pointnet2"))
