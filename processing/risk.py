@@ -644,12 +644,7 @@ def find_risk_objects(
         labels = labels.astype(np.int64)
         names = cloud.class_names.get(params.label_field, {})
 
-    with np.errstate(invalid="ignore"):
-        selected = ~(magnitude < params.min_distance)  # NaN and inf count as off the design
-    if params.min_distance == math.inf:
-        selected = np.zeros(len(cloud), dtype=bool)
-    if params.classes and labels is not None:
-        selected |= np.isin(labels, params.classes)
+    selected = off_design(magnitude, labels, params)
     chosen = np.flatnonzero(selected)
 
     objects: list[dict[str, Any]] = []
@@ -680,6 +675,17 @@ def find_risk_objects(
         off_design=int(selected.sum()),
         progress=progress,
     )
+
+
+def off_design(magnitude: np.ndarray, labels: np.ndarray | None, params: ObjectParams):
+    """(N,) bool: the points objects are made of (far from the design, or of chosen classes)."""
+    with np.errstate(invalid="ignore"):
+        selected = ~(magnitude < params.min_distance)  # NaN and inf count as off the design
+    if params.min_distance == math.inf:
+        selected = np.zeros(len(magnitude), dtype=bool)
+    if params.classes and labels is not None:
+        selected |= np.isin(labels, params.classes)
+    return selected
 
 
 def ground_cell(params: ObjectParams) -> float:

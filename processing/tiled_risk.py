@@ -14,7 +14,6 @@ whole campaign) plus the ground grid.
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
@@ -31,6 +30,7 @@ from processing.risk import (
     classify_bands,
     describe_selection,
     ground_cell,
+    off_design,
     rank_objects,
 )
 from processing.store import TileStore
@@ -56,12 +56,7 @@ def _select_task(
     labels = None
     if params.label_field is not None:
         labels = np.asarray(values[params.label_field]).astype(np.int64)
-    with np.errstate(invalid="ignore"):
-        selected = ~(magnitude < params.min_distance)  # NaN and inf count as off the design
-    if params.min_distance == math.inf:
-        selected = np.zeros(len(points), dtype=bool)
-    if params.classes and labels is not None:
-        selected |= np.isin(labels, params.classes)
+    selected = off_design(magnitude, labels, params)
     # This tile's window of the global ground grid (lowest z of the points on the design).
     on_design = points[~selected]
     window = None

@@ -14,6 +14,12 @@ from app.cli.steps import check_output, read_input
 from processing.units import UNITS_PER_METRE
 
 
+def plane_options(args: argparse.Namespace, *names: str) -> dict[str, Any]:
+    """The RANSAC options given on the command line (plus ``names``), as PlaneParams keywords."""
+    keys = ("confidence", "max_iterations", "min_inliers", "max_planes", *names)
+    return {key: getattr(args, key) for key in keys if getattr(args, key) is not None}
+
+
 def run_planes(args: argparse.Namespace) -> dict[str, Any]:
     from app.cli.tiles_command import run_planes_tiled, wants_tiled
     from processing.building import BuildingParams, segment_building
@@ -27,16 +33,7 @@ def run_planes(args: argparse.Namespace) -> dict[str, Any]:
 
         raise UsageError("give a scan file or --store DIR.")
 
-    plane_kwargs = {
-        key: value
-        for key, value in {
-            "confidence": args.confidence,
-            "max_iterations": args.max_iterations,
-            "min_inliers": args.min_inliers,
-            "max_planes": args.max_planes,
-        }.items()
-        if value is not None
-    }
+    plane_kwargs = plane_options(args)
     units_per_metre = UNITS_PER_METRE[args.units]
     building_kwargs: dict[str, Any] = {"ground_model": args.ground}
     # The sliver guard is a length in metres (PAPERS.md gives none; 0.5 m keeps

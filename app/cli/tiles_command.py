@@ -413,17 +413,9 @@ def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
             "--heights needs the untiled run (height bands come from the whole building); "
             "the tiled run writes plane_id."
         )
-    plane_kwargs = {
-        key: value
-        for key, value in {
-            "confidence": args.confidence,
-            "max_iterations": args.max_iterations,
-            "min_inliers": args.min_inliers,
-            "max_planes": args.max_planes,
-            "min_width": args.min_width,
-        }.items()
-        if value is not None
-    }
+    from app.cli.planes_command import plane_options
+
+    plane_kwargs = plane_options(args, "min_width")
     PlaneParams(**plane_kwargs)
     check_output(args.out)
     total_start = time.perf_counter()
