@@ -34,16 +34,8 @@ from processing.preprocess import (
     voxel_downsample,
 )
 from processing.store import TileStore, store_from_cloud
-from processing.synthetic import generate_building
 from processing.tiles import tile_size_for
-
-
-def square_scene(n_points: int, seed: int) -> PointCloud:
-    """A generated temple stretched to a square plan, so a 4 x 4 grid holds it (16 tiles)."""
-    temple = generate_building(n_points, kind="temple", rng=seed)
-    lo, hi = temple.bounds()
-    extent = hi - lo
-    return temple.with_points(temple.points * np.array([1.0, extent[0] / extent[1], 1.0]))
+from tests.processing.tile_scenes import square_scene
 
 
 @pytest.fixture(scope="module")
