@@ -85,8 +85,14 @@ class _VoxelGrouping:
     counts: np.ndarray  # (n_voxels,) points per voxel
 
 
-def _group_by_voxel(points: np.ndarray, size: float, layer: str) -> _VoxelGrouping:
-    origin = points.min(axis=0)
+def _group_by_voxel(
+    points: np.ndarray, size: float, layer: str, origin: np.ndarray | None = None
+) -> _VoxelGrouping:
+    """Points grouped by voxel of a grid anchored at ``origin`` (default: their minimum).
+
+    A tile passes the whole store's minimum, so its voxels are those of the untiled grid.
+    """
+    origin = points.min(axis=0) if origin is None else np.asarray(origin, dtype=np.float64)
     cells = points - origin
     cells /= size
     np.floor(cells, out=cells)

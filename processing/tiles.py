@@ -29,7 +29,7 @@ import numpy as np
 
 from processing.cloud import PointCloud, validate_points
 from processing.errors import InvalidParameterError
-from processing.preprocess import OutlierParams, VoxelParams
+from processing.preprocess import OutlierParams, VoxelParams, _group_by_voxel
 
 TileId = str
 
@@ -238,7 +238,7 @@ def voxel_tile(
     from processing import preprocess
 
     validate_points(cloud, "Voxel downsampling of a tile")
-    grouping = _group_by_voxel_from(cloud.points, params.voxel_size, grid_origin)
+    grouping = _group_by_voxel(cloud.points, params.voxel_size, cloud.name, grid_origin)
     owned = np.asarray(core, dtype=bool)[grouping.first]
     first = grouping.first[owned]
     if params.reduce == "first":
@@ -250,25 +250,6 @@ def voxel_tile(
         for name, values in cloud.fields.items()
     }
     return cloud.replace(points=points, fields=fields), first
-
-
-def _group_by_voxel_from(points: np.ndarray, size: float, origin: np.ndarray):
-    """Voxel grouping on a grid anchored at ``origin`` (same cell arithmetic as preprocess)."""
-    from processing.preprocess import _VoxelGrouping
-
-    cells = points - np.asarray(origin, dtype=np.float64)
-    cells /= size
-    np.floor(cells, out=cells)
-    cells = cells.astype(np.int64)
-    order = np.lexsort((cells[:, 2], cells[:, 1], cells[:, 0]))
-    sorted_cells = cells[order]
-    is_start = np.r_[True, np.any(sorted_cells[1:] != sorted_cells[:-1], axis=1)]
-    starts = np.flatnonzero(is_start)
-    voxel = np.empty(len(points), dtype=np.int64)
-    voxel[order] = np.cumsum(is_start) - 1
-    first = np.minimum.reduceat(order, starts)
-    counts = np.diff(np.r_[starts, len(points)])
-    return _VoxelGrouping(voxel=voxel, first=first, counts=counts)
 
 
 @dataclass(frozen=True)
