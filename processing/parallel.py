@@ -278,8 +278,16 @@ def parallel_efficiency(t1: float, tn: float, n: int) -> float:
 # --------------------------------------------------------------------------------------
 # generic map over tiles
 # --------------------------------------------------------------------------------------
+class TileOutcome:
+    """``ok`` for results with a ``failed`` mapping (tile id -> error) of tiles that failed."""
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+
 @dataclass(frozen=True)
-class TileRun:
+class TileRun(TileOutcome):
     """Outcome of one map over tiles.
 
     Attributes
@@ -298,10 +306,6 @@ class TileRun:
     failed: dict[TileId, str]
     seconds: float
     n_workers: int
-
-    @property
-    def ok(self) -> bool:
-        return not self.failed
 
 
 def _tile_size(store: TileStore, tile_id: TileId) -> int:
@@ -540,7 +544,7 @@ def _distance_task(store: TileStore, tile_id: TileId, reference, params, out: st
 # tiled operations
 # --------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class TiledOutput:
+class TiledOutput(TileOutcome):
     """Result of a tiled operation that writes a new store.
 
     Attributes
@@ -564,10 +568,6 @@ class TiledOutput:
     seconds: float
     failed: dict[TileId, str] = field(default_factory=dict)
     steps: list[dict] = field(default_factory=list)
-
-    @property
-    def ok(self) -> bool:
-        return not self.failed
 
 
 def _finish(writer: StoreWriter, run: TileRun, src: TileStore, name: str) -> TileStore:

@@ -27,7 +27,7 @@ import numpy as np
 
 from processing.cloud import PointCloud
 from processing.errors import InvalidParameterError
-from processing.parallel import TileCluster, map_tiles
+from processing.parallel import TileCluster, TileOutcome, map_tiles
 from processing.progress import CancelFlag, ProgressCallback, check_cancel, report, sub_progress
 from processing.ransac import Plane, PlaneParams, segment_planes
 from processing.store import StoreWriter, TileStore
@@ -180,7 +180,7 @@ def _footprint_cell(sample: PointCloud, store: TileStore) -> float:
 
 
 @dataclass(frozen=True)
-class TiledPlanes:
+class TiledPlanes(TileOutcome):
     """Result of :func:`planes_store`.
 
     ``store`` the input tiles with ``plane_id``; ``planes`` in extraction
@@ -195,10 +195,6 @@ class TiledPlanes:
     sample_points: int
     seconds: dict[str, float]
     failed: dict[TileId, str] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return not self.failed
 
     def to_dict(self) -> dict:
         return {

@@ -40,7 +40,7 @@ from processing.denoise.features import (
 from processing.denoise.pipeline import DenoiseParams, DenoiseResult, denoise
 from processing.denoise.vae import TrainedVae
 from processing.errors import InvalidParameterError
-from processing.parallel import TileCluster, TiledOutput, map_tiles
+from processing.parallel import TileCluster, TiledOutput, TileOutcome, map_tiles
 from processing.preprocess import OutlierParams
 from processing.progress import CancelFlag, ProgressCallback, check_cancel, report, sub_progress
 from processing.store import StoreWriter, TileStore
@@ -162,7 +162,7 @@ def features_store(
 
 
 @dataclass(frozen=True)
-class TiledDenoise:
+class TiledDenoise(TileOutcome):
     """Result of :func:`denoise_store`.
 
     Attributes
@@ -195,10 +195,6 @@ class TiledDenoise:
     points_out: int
     seconds: dict[str, float]
     failed: dict[TileId, str] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return not self.failed
 
     def to_dict(self) -> dict:
         return {

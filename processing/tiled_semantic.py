@@ -30,7 +30,7 @@ import numpy as np
 
 from processing.cloud import CLASSIFICATION
 from processing.errors import InvalidParameterError
-from processing.parallel import TileCluster, map_tiles
+from processing.parallel import TileCluster, TileOutcome, map_tiles
 from processing.progress import CancelFlag, ProgressCallback
 from processing.semantic.checkpoint import SemanticModel, resolve_model
 from processing.semantic.inference import InferenceParams, classify_cloud
@@ -63,7 +63,7 @@ def classify_halo(voxel_size: float, crop_points: int) -> float:
 
 
 @dataclass(frozen=True)
-class TiledClassification:
+class TiledClassification(TileOutcome):
     """Result of :func:`classify_store`.
 
     Attributes
@@ -92,10 +92,6 @@ class TiledClassification:
     halo: float
     seconds: float
     failed: dict[TileId, str] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return not self.failed
 
     def to_dict(self) -> dict:
         return {
