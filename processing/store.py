@@ -846,7 +846,7 @@ def import_scans(
                     from processing.io.las import _stored_class_names
 
                     las_names, has_rgb = _las_fields(header.point_format)
-                    probe = next(reader.chunk_iterator(1), None)
+                    probe = _next_chunk(reader.chunk_iterator(1), path)
                     if probe is None:
                         raise ScanReadError(path, "the file contains no points.")
                     field_spec = _field_spec(_las_chunk_fields(probe, las_names, has_rgb, 1))
@@ -961,6 +961,16 @@ def _conform(values: dict, spec: dict, n: int) -> dict[str, np.ndarray]:
     return out
 
 
+def _next_chunk(chunks, path: Path):
+    """The next chunk of a LAS/LAZ chunk iterator, None at the end; decoding errors named."""
+    try:
+        return next(chunks, None)
+    except Exception as exc:  # noqa: BLE001 - lazrs / laspy decoding errors
+        raise ScanReadError(
+            path, f"the point data is truncated or corrupt ({type(exc).__name__}: {exc})."
+        ) from None
+
+
 def _las_chunks(path: Path, shift, names, has_rgb, chunk_points):
     """(local points, fields) per chunk, coordinates as read_las computes them."""
     with _open_las(path) as reader:
@@ -969,7 +979,8 @@ def _las_chunks(path: Path, shift, names, has_rgb, chunk_points):
         base = np.asarray(header.offsets, dtype=np.float64) - shift
         n_points = int(header.point_count)
         done = 0
-        for chunk in reader.chunk_iterator(chunk_points):
+        chunks = reader.chunk_iterator(chunk_points)
+        while (chunk := _next_chunk(chunks, path)) is not None:
             count = min(len(chunk), n_points - done)
             if count <= 0:
                 break

@@ -14,7 +14,12 @@ import pye57
 import pytest
 
 from processing.cloud import PointCloud
-from processing.errors import InvalidParameterError, OperationCancelled, ScanWriteError
+from processing.errors import (
+    InvalidParameterError,
+    OperationCancelled,
+    ScanReadError,
+    ScanWriteError,
+)
 from processing.io import read_scan, write_scan
 from processing.store import (
     ImportParams,
@@ -156,6 +161,17 @@ def test_cancelled_import_leaves_no_store(laz_files, tmp_path):
     with pytest.raises(OperationCancelled):
         import_scans([first], tmp_path / "s", ImportParams(chunk_points=5_000), cancel=cancel)
     assert not (tmp_path / "s").exists()
+
+
+def test_a_truncated_laz_is_named_and_leaves_no_store_and_the_file_untouched(laz_files, tmp_path):
+    _, first, _ = laz_files
+    broken = tmp_path / "broken.laz"
+    broken.write_bytes(first.read_bytes()[:6_000])
+    before = broken.read_bytes()
+    with pytest.raises(ScanReadError, match="broken.laz.*truncated or corrupt"):
+        import_scans([broken], tmp_path / "s", ImportParams(chunk_points=5_000))
+    assert not (tmp_path / "s").exists()
+    assert broken.read_bytes() == before
 
 
 def test_e57_scans_stream_in_chunks_with_their_poses(tmp_path):
