@@ -14,7 +14,8 @@ def main() -> int:
     """Run BuildScan with ``sys.argv`` and return its exit status."""
     from app.cli import main as cli_main
 
-    return cli_main(sys.argv[1:])
+    # No argv: the command line knows it owns the process (its signals, its exit).
+    return cli_main()
 
 
 if __name__ == "__main__":

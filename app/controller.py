@@ -68,6 +68,24 @@ def _sample_index(n_points: int, size: int, seed: int) -> np.ndarray | None:
 DESIGN_MODEL_SUFFIXES = (".obj", ".stl", ".off", ".gltf", ".glb", ".ifc")
 
 
+def load_checked_project(folder: Path, progress=None):
+    """Read a project folder and check its state: (Project, SavedState), or ProjectError.
+
+    Runs on a worker; nothing of the current session is touched until both have passed.
+    """
+    from app.state import check_project_state
+    from processing.errors import ProjectError
+    from processing.project import load_project
+
+    try:
+        project = load_project(folder, progress=progress)
+        return project, check_project_state(project.state, project.layers, folder)
+    except ProjectError as error:
+        # Its message names the folder already: the error report need not add it again.
+        error.path = Path(folder)
+        raise
+
+
 class Controller(QObject):
     """Runs BuildScan's operations for one window. Methods run on the GUI thread."""
 
@@ -322,14 +340,14 @@ class Controller(QObject):
         )
 
     def open_project(self, folder) -> Worker:
-        from processing.project import load_project
-
         folder = Path(folder)
 
-        def loaded(project, f=folder) -> None:
+        def loaded(result, f=folder) -> None:
+            project, saved = result
+            # Everything was checked on the worker: only now is the current session replaced.
             self.clear_preview()
             self.undo_stack.clear()
-            self.state.restore_project(project.layers, dict(project.state or {}))
+            self.state.restore_project(project.layers, saved, f)
             self.project_folder = f
             self.project_folder_changed.emit(str(f))
             self.project_opened.emit(str(f))
@@ -339,7 +357,7 @@ class Controller(QObject):
 
         return self._run(
             f"Opening project {folder.name}",
-            load_project,
+            load_checked_project,
             folder,
             pass_cancel=False,
             returned=loaded,

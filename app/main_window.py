@@ -42,7 +42,9 @@ from app.state import (
     RISK_BANDS_MODE,
     SessionState,
 )
+from processing.atomic import atomic_output
 from processing.cloud import INTENSITY, RGB
+from processing.errors import ScanWriteError
 from widgets.layers_panel import LayersPanel, format_shift
 from widgets.legend_panel import LegendPanel
 from widgets.preprocess_panel import PreprocessPanel
@@ -1006,12 +1008,12 @@ class MainWindow(QMainWindow):
         if path.suffix.lower() != ".png":
             path = path.with_suffix(".png")
         try:
-            self.viewport.screenshot(path)
-        except OSError:
-            self.show_error(
-                "BuildScan",
-                f"Cannot write the screenshot {path}: the folder is missing or not writable.",
-            )
+            image = self.viewport.screenshot_png()
+            # Atomic like every output: never half a PNG, never over a file that was read.
+            with atomic_output(path) as temporary:
+                temporary.write_bytes(image)
+        except ScanWriteError as error:
+            self.show_error("BuildScan", str(error))
         else:
             self.statusBar().showMessage(f"Saved screenshot {path.name}.", 5000)
         return path

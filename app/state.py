@@ -8,6 +8,7 @@ the GUI thread.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -17,6 +18,8 @@ from PySide6.QtCore import QObject, Signal
 from app.colouring import HEIGHT_MODE
 from processing.classes import default_class_colour, default_class_name
 from processing.cloud import CLASSIFICATION, INTENSITY, RGB, PointCloud
+from processing.errors import ProjectError
+from processing.units import UNITS_PER_METRE
 
 #: Most points drawn per layer; larger layers show a fixed random subset so a
 #: 10M-point scan stays fluid (the data itself is never reduced).
@@ -162,6 +165,297 @@ def choose_display_index(
         return None
     rng = np.random.default_rng(seed)
     return np.sort(rng.choice(n_points, size=limit, replace=False))
+
+
+# --- checking a saved project's state before it replaces the session ----------------------
+#: Limits of a saved state: far above what a session produces, low enough that a damaged
+#: or hostile project.json cannot make the restore allocate without bound.
+MAX_SAVED_CLASSES = 100_000
+MAX_SAVED_HISTORY = 100_000
+MAX_SAVED_TEXT = 10_000
+#: Class codes are integers of a label field (at most 64 bits wide).
+CLASS_CODE_RANGE = (-(2**63), 2**64 - 1)
+#: Integer parameters feed Qt spin boxes, which hold 32-bit values.
+INT_PARAMETER_RANGE = (-(2**31), 2**31 - 1)
+#: Magnitude beyond which a real-valued parameter is certainly damage, not a setting.
+MAX_PARAMETER_MAGNITUDE = 1e12
+POINT_SIZE_RANGE = (1.0, 20.0)
+MAX_LIST_PARAMETER = 1000
+
+
+@dataclass(frozen=True)
+class SavedLayer:
+    """How one saved layer is shown: checked values of a project's ``layers`` entry."""
+
+    visible: bool = True
+    colour_by: str | None = None
+    operation: str = "open"
+    parent: int | None = None
+
+
+@dataclass(frozen=True)
+class SavedState:
+    """A project's state, checked and converted: what :meth:`SessionState.restore_project` applies."""
+
+    layers: tuple[SavedLayer, ...]
+    current: int | None
+    point_size: float | None
+    parameters: dict
+    class_colours: dict[str, dict[int, Rgb]]
+    hidden_classes: dict[str, set[int]]
+    history: list
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return (_is_int(value) or isinstance(value, float)) and math.isfinite(value)
+
+
+def _is_decimal(text: str) -> bool:
+    return bool(text) and all(c in "0123456789" for c in text)
+
+
+def _parse_code(text, key: str, problem) -> int:
+    if _is_int(text):
+        code = text
+    elif isinstance(text, str) and 0 < len(text) <= 21 and _is_decimal(text.removeprefix("-")):
+        code = int(text)
+    else:
+        raise problem(f"'{key}' has the class code {_shorten(text)}, which is not an integer")
+    if not CLASS_CODE_RANGE[0] <= code <= CLASS_CODE_RANGE[1]:
+        raise problem(f"'{key}' has the class code {code}, outside the range of a label field")
+    return code
+
+
+def _parse_colour(value, key: str, problem) -> Rgb:
+    if isinstance(value, str):
+        text = value[1:] if value.startswith("#") else value
+        if len(text) == 6 and all(c in "0123456789abcdefABCDEF" for c in text):
+            return (int(text[0:2], 16), int(text[2:4], 16), int(text[4:6], 16))
+    elif (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(_is_int(c) and 0 <= c <= 255 for c in value)
+    ):
+        return (value[0], value[1], value[2])
+    raise problem(f"'{key}' has the colour {_shorten(value)}, expected '#rrggbb'")
+
+
+def _shorten(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _field_map(state: dict, key: str, problem) -> dict:
+    value = state.get(key, {})
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise problem(f"'{key}' is {type(value).__name__}, expected a mapping of fields")
+    for field_name in value:
+        if len(field_name) > MAX_SAVED_TEXT:
+            raise problem(f"'{key}' names a field of {len(field_name)} characters")
+    return value
+
+
+def _check_class_colours(state: dict, problem) -> dict[str, dict[int, Rgb]]:
+    colours: dict[str, dict[int, Rgb]] = {}
+    count = 0
+    for field_name, codes in _field_map(state, "class_colours", problem).items():
+        if not isinstance(codes, dict):
+            raise problem(
+                f"'class_colours' of field {_shorten(field_name)} is not a mapping of classes"
+            )
+        count += len(codes)
+        if count > MAX_SAVED_CLASSES:
+            raise problem(f"'class_colours' lists more than {MAX_SAVED_CLASSES} classes")
+        colours[field_name] = {
+            _parse_code(code, "class_colours", problem): _parse_colour(
+                rgb, "class_colours", problem
+            )
+            for code, rgb in codes.items()
+        }
+    return colours
+
+
+def _check_hidden_classes(state: dict, problem) -> dict[str, set[int]]:
+    hidden: dict[str, set[int]] = {}
+    count = 0
+    for field_name, codes in _field_map(state, "hidden_classes", problem).items():
+        if not isinstance(codes, list):
+            raise problem(
+                f"'hidden_classes' of field {_shorten(field_name)} is not a list of classes"
+            )
+        count += len(codes)
+        if count > MAX_SAVED_CLASSES:
+            raise problem(f"'hidden_classes' lists more than {MAX_SAVED_CLASSES} classes")
+        hidden[field_name] = set()
+        for code in codes:
+            if not _is_int(code):
+                raise problem(
+                    f"'hidden_classes' has the class code {_shorten(code)}, which is not an integer"
+                )
+            hidden[field_name].add(_parse_code(code, "hidden_classes", problem))
+    return hidden
+
+
+def _check_parameter(section: str, key: str, value, default, problem):
+    """``value`` if it has the type (and a sane range) of the parameter's default."""
+    where = f"'parameters' {section}.{key}"
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        raise problem(f"{where} is {_shorten(value)}, expected true or false")
+    if _is_int(default):
+        if _is_int(value) and INT_PARAMETER_RANGE[0] <= value <= INT_PARAMETER_RANGE[1]:
+            return value
+        raise problem(f"{where} is {_shorten(value)}, expected a whole number")
+    if isinstance(default, float):
+        if _is_number(value) and abs(value) <= MAX_PARAMETER_MAGNITUDE:
+            return float(value)
+        raise problem(f"{where} is {_shorten(value)}, expected a number")
+    if isinstance(default, str):
+        if isinstance(value, str) and len(value) <= MAX_SAVED_TEXT:
+            if section == "ransac" and key == "units" and value not in UNITS_PER_METRE:
+                raise problem(f"{where} is the unknown unit {_shorten(value)}")
+            return value
+        raise problem(f"{where} is {_shorten(value)}, expected a text")
+    if isinstance(default, list):
+        # A list of values like its first (the RANSAC height thresholds, as many as the user set).
+        if isinstance(value, list) and len(value) <= MAX_LIST_PARAMETER:
+            return [_check_parameter(section, key, item, default[0], problem) for item in value]
+        raise problem(f"{where} is {_shorten(value)}, expected a list of numbers")
+    if isinstance(default, dict):
+        # Keyword arguments of a method (the registration parameters): plain values only.
+        if isinstance(value, dict) and len(value) <= 1000:
+            for name, item in value.items():
+                plain = item is None or isinstance(item, (bool, str))
+                if not plain and not (_is_number(item) and abs(item) <= MAX_PARAMETER_MAGNITUDE):
+                    raise problem(f"{where}.{name} is {_shorten(item)}, expected a plain value")
+            return value
+        raise problem(f"{where} is {_shorten(value)}, expected a mapping")
+    return value
+
+
+def _check_parameters(state: dict, problem) -> dict:
+    """Known sections and keys, each with the type of its default; unknown ones are dropped."""
+    parameters = state.get("parameters", {})
+    if parameters is None:
+        return {}
+    if not isinstance(parameters, dict):
+        raise problem(f"'parameters' is {type(parameters).__name__}, expected a mapping")
+    checked: dict[str, dict] = {}
+    for section, values in parameters.items():
+        defaults = DEFAULT_PARAMETERS.get(section)
+        if defaults is None:
+            continue
+        if not isinstance(values, dict):
+            raise problem(f"'parameters' section '{section}' is not a mapping")
+        checked[section] = {
+            key: _check_parameter(section, key, value, defaults[key], problem)
+            for key, value in values.items()
+            if key in defaults
+        }
+    return checked
+
+
+def _check_saved_layers(state: dict, clouds, problem) -> tuple[SavedLayer, ...]:
+    entries = state.get("layers")
+    if entries is None:
+        return tuple(SavedLayer() for _ in clouds)
+    if not isinstance(entries, list):
+        raise problem(f"'layers' is {type(entries).__name__}, expected a list")
+    if len(entries) != len(clouds):
+        raise problem(
+            f"'layers' has {len(entries)} entries but the project holds {len(clouds)} layers"
+        )
+    layers = []
+    for index, (info, cloud) in enumerate(zip(entries, clouds, strict=True)):
+        where = f"'layers' entry {index}"
+        if not isinstance(info, dict):
+            raise problem(f"{where} is not a mapping")
+        visible = info.get("visible", True)
+        if not isinstance(visible, bool):
+            raise problem(f"{where} has visible = {_shorten(visible)}, expected true or false")
+        colour_by = info.get("colour_by")
+        if colour_by is not None and not isinstance(colour_by, str):
+            raise problem(f"{where} has colour_by = {_shorten(colour_by)}, expected a text")
+        # A mode the layer cannot show (a field that is gone) falls back to its default.
+        if colour_by not in {mode for mode, _ in colouring_choices(cloud)}:
+            colour_by = None
+        operation = info.get("operation", "open")
+        if not isinstance(operation, str) or len(operation) > MAX_SAVED_TEXT:
+            raise problem(f"{where} has operation = {_shorten(operation)}, expected a text")
+        parent = info.get("parent")
+        if parent is not None and not (_is_int(parent) and 0 <= parent < len(clouds)):
+            raise problem(f"{where} has parent = {_shorten(parent)}, which is not a layer")
+        if parent == index:
+            raise problem(f"{where} names itself as its parent")
+        name = info.get("name")
+        if name is not None and not isinstance(name, str):
+            raise problem(f"{where} has name = {_shorten(name)}, expected a text")
+        layers.append(
+            SavedLayer(visible=visible, colour_by=colour_by, operation=operation, parent=parent)
+        )
+    return tuple(layers)
+
+
+def check_project_state(state, clouds, folder=None) -> SavedState:
+    """Check every key of a saved project state and convert it for restoring.
+
+    Runs without touching any session (and off the GUI thread). Keys this version does not
+    know are ignored, as are unknown parameter sections and keys; every known key must have
+    its type and range.
+
+    Raises
+    ------
+    ProjectError
+        Naming the project folder (when given) and the key, if anything is wrong.
+    """
+    opening = (
+        f"Cannot open project {folder}" if folder is not None else "Cannot restore the project"
+    )
+
+    def problem(text: str) -> ProjectError:
+        return ProjectError(f"{opening}: {text}.")
+
+    if not isinstance(state, dict):
+        raise problem(f"its state is {type(state).__name__}, expected a mapping")
+    clouds = tuple(clouds)
+    version = state.get("version", 1)
+    if not _is_int(version) or version != 1:
+        raise problem(f"its state has version {_shorten(version)}, this BuildScan reads version 1")
+    layers = _check_saved_layers(state, clouds, problem)
+    current = state.get("current")
+    if current is not None and not (_is_int(current) and 0 <= current < len(clouds)):
+        raise problem(f"'current' is {_shorten(current)}, which is not a layer")
+    point_size = state.get("point_size")
+    if point_size is not None:
+        low, high = POINT_SIZE_RANGE
+        if not (_is_number(point_size) and low <= point_size <= high):
+            raise problem(
+                f"'point_size' is {_shorten(point_size)}, expected a number from {low:g} to {high:g}"
+            )
+        point_size = float(point_size)
+    history = state.get("history", [])
+    if history is None:
+        history = []
+    if not isinstance(history, list) or not all(isinstance(entry, dict) for entry in history):
+        raise problem("'history' is not a list of entries")
+    if len(history) > MAX_SAVED_HISTORY:
+        raise problem(f"'history' has {len(history)} entries (at most {MAX_SAVED_HISTORY})")
+    return SavedState(
+        layers=layers,
+        current=current,
+        point_size=point_size,
+        parameters=_check_parameters(state, problem),
+        class_colours=_check_class_colours(state, problem),
+        hidden_classes=_check_hidden_classes(state, problem),
+        history=copy.deepcopy(history),
+    )
 
 
 class SessionState(QObject):
@@ -499,46 +793,49 @@ class SessionState(QObject):
         }
 
     def restore_project(
-        self, clouds: tuple[PointCloud, ...] | list[PointCloud], state: dict
+        self,
+        clouds: tuple[PointCloud, ...] | list[PointCloud],
+        state: dict | SavedState,
+        folder=None,
     ) -> None:
-        """Replace the session with a saved project's clouds and state."""
+        """Replace the session with a saved project's clouds and state.
+
+        The whole state is checked first (see :func:`check_project_state`): a damaged one
+        raises :class:`ProjectError` and leaves the session exactly as it was.
+        """
+        clouds = tuple(clouds)
+        saved = (
+            state if isinstance(state, SavedState) else check_project_state(state, clouds, folder)
+        )
+        if len(saved.layers) != len(clouds):
+            raise ProjectError("Cannot restore the project: its state describes other layers.")
         self.clear()
-        self._class_colours.clear()
-        self._hidden.clear()
-        colours = state.get("class_colours", {}) or {}
-        for field_name, codes in colours.items():
-            for code, text in codes.items():
-                text = str(text).lstrip("#")
-                if len(text) == 6:
-                    rgb = (int(text[0:2], 16), int(text[2:4], 16), int(text[4:6], 16))
-                    self._class_colours.setdefault(field_name, {})[int(code)] = rgb
-        for field_name, codes in (state.get("hidden_classes", {}) or {}).items():
-            self._hidden[field_name] = {int(c) for c in codes}
-        self.load_parameters(state.get("parameters", {}) or {})
-        if "point_size" in state:
-            self.set_point_size(float(state["point_size"]))
-        entries = state.get("layers", []) or []
-        ids: list[int] = []
-        for i, cloud in enumerate(clouds):
-            info = entries[i] if i < len(entries) and isinstance(entries[i], dict) else {}
-            parent = info.get("parent")
-            parent_id = ids[parent] if isinstance(parent, int) and 0 <= parent < len(ids) else None
-            colour_by = info.get("colour_by")
-            if colour_by not in {mode for mode, _ in colouring_choices(cloud)}:
-                colour_by = None
-            layer = self.new_layer(
-                cloud,
-                parent_id=parent_id,
-                colour_by=colour_by,
-                operation=str(info.get("operation", "open")),
+        self._class_colours = {f: dict(codes) for f, codes in saved.class_colours.items()}
+        self._hidden = {f: set(codes) for f, codes in saved.hidden_classes.items()}
+        self.load_parameters(saved.parameters)
+        if saved.point_size is not None:
+            self.set_point_size(saved.point_size)
+        layers: list[Layer] = []
+        for cloud, info in zip(clouds, saved.layers, strict=True):
+            # A parent saved before its child shares its display subset; one saved after it
+            # (possible once layers are removed and restored) is linked once all exist.
+            parent_id = (
+                layers[info.parent].id
+                if info.parent is not None and info.parent < len(layers)
+                else None
             )
-            layer.visible = bool(info.get("visible", True))
+            layer = self.new_layer(
+                cloud, parent_id=parent_id, colour_by=info.colour_by, operation=info.operation
+            )
+            layer.visible = info.visible
             self.insert_layer(layer, make_current=False)
-            ids.append(layer.id)
-        current = state.get("current")
-        if isinstance(current, int) and 0 <= current < len(ids):
-            self.set_current(ids[current])
-        self._history = list(state.get("history", []) or [])
+            layers.append(layer)
+        for layer, info in zip(layers, saved.layers, strict=True):
+            if info.parent is not None and layer.parent_id is None:
+                layer.parent_id = layers[info.parent].id
+        if saved.current is not None:
+            self.set_current(layers[saved.current].id)
+        self._history = copy.deepcopy(saved.history)
         self.history_changed.emit()
         for field_name in set(self._class_colours) | set(self._hidden):
             self.class_colours_changed.emit(field_name)

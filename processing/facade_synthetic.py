@@ -239,6 +239,9 @@ def _check(n_points: int, length: float, noise: float, bands: Sequence[FacadeBan
         raise InvalidParameterError(
             f"A generated facade needs at least 1000 points, got {n_points}."
         )
+    from processing.synthetic import check_generated_points
+
+    check_generated_points(int(n_points), "A generated facade")
     if not (math.isfinite(length) and length > 1.0):
         raise InvalidParameterError(f"Facade length must exceed 1 m, got {length}.")
     if not (math.isfinite(noise) and noise >= 0):

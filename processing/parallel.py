@@ -24,12 +24,20 @@ Examples
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
+import ipaddress
 import logging
 import os
+import re
 import shutil
+import signal
+import socket
+import sys
+import threading
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,8 +66,254 @@ from processing.tiles import (
 _POLL_SECONDS = 0.05
 
 
+#: Seconds a scheduler has to accept a connection and answer Dask's handshake. A
+#: scheduler answers in milliseconds; a web server (the dashboard given by mistake)
+#: never answers the handshake, and this bounds the wait for it.
+CONNECT_SECONDS = 5.0
+#: Dask's own default port for a scheduler address given without one.
+DEFAULT_SCHEDULER_PORT = 8786
+#: The comm protocols of a Dask scheduler address.
+_SCHEMES = ("tcp", "tls", "ws", "wss")
+_LABEL = r"[A-Za-z0-9](?:[A-Za-z0-9-]{0,62}[A-Za-z0-9])?"
+_HOST_NAME = re.compile(rf"^{_LABEL}(?:\.{_LABEL})*\.?$")
+
+
 class ClusterError(BuildScanError):
     """The Dask cluster could not be started or reached."""
+
+
+class TileFailureError(BuildScanError):
+    """Tiles failed in a tiled run whose output must be complete."""
+
+
+def scheduler_address(text: str) -> str:
+    """``text`` as a Dask scheduler address ``PROTOCOL://HOST:PORT``, checked.
+
+    ``host:port`` means ``tcp://host:port`` and a missing port is Dask's 8786.
+
+    Raises
+    ------
+    InvalidParameterError
+        Not a scheduler address: unknown protocol (``http://`` is the dashboard's),
+        a host that is not a host name or IP address, a port outside 1-65535, a path.
+    """
+    given = str(text).strip()
+
+    def refuse(problem: str):
+        raise InvalidParameterError(f"'{text}' is not a Dask scheduler address: {problem}.")
+
+    address = given if "://" in given else f"tcp://{given}"
+    scheme, rest = address.split("://", 1)
+    scheme = scheme.lower()
+    if scheme in ("http", "https"):
+        refuse(
+            "http:// is a web page (the dashboard?), not the scheduler; give "
+            f"tcp://HOST:{DEFAULT_SCHEDULER_PORT}"
+        )
+    if scheme not in _SCHEMES:
+        refuse(f"the protocol must be one of {', '.join(s + '://' for s in _SCHEMES)}")
+    if not rest:
+        refuse("it names no host")
+    if any(c in rest for c in "/?#@ \t\\"):
+        refuse("give only HOST:PORT after the protocol")
+    if rest.startswith("["):
+        host, _, tail = rest[1:].partition("]")
+        if tail and not tail.startswith(":"):
+            refuse("the IPv6 address must be followed by :PORT")
+        port_text = tail[1:] if tail else ""
+        try:
+            ipaddress.IPv6Address(host)
+        except ValueError:
+            refuse(f"'{host}' is not an IPv6 address")
+        netloc = f"[{host}]"
+    else:
+        host, colon, port_text = rest.rpartition(":")
+        if not colon:
+            host, port_text = rest, ""
+        if ":" in host:
+            refuse("an IPv6 address must be written in brackets, e.g. tcp://[::1]:8786")
+        if not _HOST_NAME.match(host):
+            refuse(f"'{host}' is not a host name or IP address")
+        netloc = host
+    if port_text == "":
+        port = DEFAULT_SCHEDULER_PORT
+    elif not port_text.isdigit():
+        refuse(f"the port '{port_text}' is not a number")
+    else:
+        port = int(port_text)
+        if not 1 <= port <= 65535:
+            refuse(f"the port {port} is outside 1-65535")
+    return f"{scheme}://{netloc}:{port}"
+
+
+def _host_port(address: str) -> tuple[str, int]:
+    netloc = address.split("://", 1)[1]
+    host, _, port = netloc.rpartition(":")
+    return host.strip("[]"), int(port)
+
+
+async def _dask_handshake(address: str, seconds: float) -> None:
+    from distributed.comm import connect
+    from distributed.security import Security
+
+    arguments = Security().get_connection_args("client")
+    comm = await asyncio.wait_for(connect(address, timeout=seconds, **arguments), seconds)
+    await comm.close()
+
+
+def probe_scheduler(address: str, seconds: float = CONNECT_SECONDS) -> None:
+    """Check within about ``seconds`` that ``address`` is a Dask scheduler that answers.
+
+    A refused port or an unknown host fails at once; a server that accepts the
+    connection but does not answer Dask's handshake (a web server, the
+    dashboard) fails after ``seconds``. Runs on its own thread, so no stalled
+    connection can hold the caller longer than that.
+
+    Raises
+    ------
+    ClusterError
+        Naming the address and what went wrong.
+    """
+    outcome: dict[str, BaseException | None] = {}
+
+    def attempt() -> None:
+        try:
+            if address.startswith(("tcp://", "tls://")):
+                # A plain connection first: a refused port answers in microseconds,
+                # where Dask's connect would retry it until its timeout.
+                host, port = _host_port(address)
+                with socket.create_connection((host, port), timeout=seconds):
+                    pass
+            asyncio.run(_dask_handshake(address, seconds))
+            outcome["error"] = None
+        except BaseException as exc:  # noqa: BLE001 - reported by the caller
+            outcome["error"] = exc
+
+    # A daemon thread: one stuck in a DNS look-up cannot hold the process at exit.
+    thread = threading.Thread(target=attempt, name="buildscan-scheduler-probe", daemon=True)
+    thread.start()
+    thread.join(seconds * 2 + 1.0)
+    if "error" not in outcome:
+        error: BaseException | None = TimeoutError()
+    else:
+        error = outcome["error"]
+    if error is None:
+        return
+    if isinstance(error, socket.gaierror):
+        problem = f"the host is unknown ({error.strerror or error})"
+    elif isinstance(error, ConnectionRefusedError):
+        problem = "nothing listens on that port (connection refused)"
+    elif isinstance(error, TimeoutError | asyncio.TimeoutError | socket.timeout):
+        problem = (
+            f"no Dask scheduler answered within {seconds:g} s (is it a web server such as "
+            f"the dashboard? A scheduler listens on tcp://HOST:{DEFAULT_SCHEDULER_PORT} "
+            "by default)"
+        )
+    elif isinstance(error, OSError):
+        problem = f"it cannot be reached ({error.strerror or error})"
+    else:
+        problem = f"it does not answer as a Dask scheduler ({type(error).__name__}: {error})"
+    raise ClusterError(f"Cannot reach the Dask scheduler {address}: {problem}.")
+
+
+def _discard_half_made_client(error: BaseException) -> None:
+    """Close the Client a failed constructor left behind, now and briefly.
+
+    Left alone, its ``__del__`` closes it at interpreter exit with a 20 s
+    timeout and a traceback on stderr.
+    """
+    from distributed import Client
+
+    traceback = error.__traceback__
+    while traceback is not None:
+        candidate = traceback.tb_frame.f_locals.get("self")
+        if isinstance(candidate, Client):
+            with contextlib.suppress(Exception):
+                candidate.close(timeout=1)
+            candidate.status = "closed"
+        traceback = traceback.tb_next
+
+
+#: Level above every record: a quiet cluster's loggers print nothing.
+_SILENT = logging.CRITICAL + 10
+
+
+@contextlib.contextmanager
+def _quiet_distributed_logs():
+    """Dask's log handlers silenced in this process for the block; restored after."""
+    handlers = [
+        handler
+        for name in ("distributed", "tornado", "bokeh")
+        for handler in logging.getLogger(name).handlers
+    ]
+    levels = [handler.level for handler in handlers]
+    for handler in handlers:
+        handler.setLevel(_SILENT)
+    try:
+        yield
+    finally:
+        for handler, level in zip(handlers, levels, strict=True):
+            handler.setLevel(level)
+
+
+@contextlib.contextmanager
+def _workers_ignore_ctrl_c():
+    """Worker processes started in the block ignore SIGINT; the client stops them.
+
+    A Ctrl-C in a terminal reaches the whole process group. Workers that took it
+    would die mid-tile with a KeyboardInterrupt traceback each, while the client
+    is already unwinding and closes them in order. An ignored signal is inherited
+    by the spawned interpreter, which keeps it ignored.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield  # dispositions can only change on the main thread
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+#: The resource tracker's warning about semaphores of stopped workers, as a -W option.
+_TRACKER_WARNING = "ignore::UserWarning:multiprocessing.resource_tracker"
+
+
+def _quiet_resource_tracker() -> None:
+    """Keep multiprocessing's resource tracker from reporting semaphores of stopped workers.
+
+    Workers stopped by an interrupted run leave their queue semaphores to the
+    tracker, which removes them and says so on stderr at exit: noise after the
+    command's one line. The tracker is started with this process's warning options.
+    """
+    if _TRACKER_WARNING not in sys.warnoptions:
+        sys.warnoptions.append(_TRACKER_WARNING)
+
+
+def _quiet_worker() -> None:
+    """Silence Dask's log handlers and Python warnings in this worker process.
+
+    A failed tile comes back to the client as its error; the worker's own
+    "Compute Failed" traceback on the terminal is noise for a command-line run.
+    """
+    for name in ("distributed", "tornado", "bokeh"):
+        for handler in logging.getLogger(name).handlers:
+            handler.setLevel(_SILENT)
+    warnings.simplefilter("ignore")
+
+
+def _quiet_worker_plugin():
+    from distributed.diagnostics.plugin import WorkerPlugin
+
+    class QuietWorker(WorkerPlugin):
+        """Applied to every worker, those the nanny restarts included."""
+
+        name = "buildscan-quiet-worker"
+
+        def setup(self, worker) -> None:
+            _quiet_worker()
+
+    return QuietWorker()
 
 
 @dataclass(frozen=True)
@@ -83,6 +337,10 @@ class ClusterSpec:
     pin_cores
         Pin local worker i to CPU core i (mod the cores): then 1 worker really
         is one core, as a fair parallel-efficiency measurement needs.
+    quiet
+        Silence Dask's log output in this process and the local workers while
+        the cluster is open (the command line: a failed tile is reported once,
+        by the command, not as worker tracebacks).
     """
 
     workers: int = 2
@@ -90,6 +348,7 @@ class ClusterSpec:
     threads_per_worker: int = 1
     memory_limit: str = "auto"
     pin_cores: bool = False
+    quiet: bool = False
 
     def __post_init__(self) -> None:
         for name in ("workers", "threads_per_worker"):
@@ -98,12 +357,7 @@ class ClusterSpec:
                 raise InvalidParameterError(f"{name.replace('_', ' ')} must be >= 1, got {value}.")
             object.__setattr__(self, name, int(value))
         if self.scheduler is not None:
-            address = str(self.scheduler).strip()
-            if "://" not in address:
-                address = f"tcp://{address}"
-            if not address.split("://", 1)[1]:
-                raise InvalidParameterError(f"'{self.scheduler}' is not a scheduler address.")
-            object.__setattr__(self, "scheduler", address)
+            object.__setattr__(self, "scheduler", scheduler_address(self.scheduler))
 
 
 @dataclass(frozen=True)
@@ -186,27 +440,57 @@ class TileCluster:
         self.spec = spec
         self._cluster = None
         self.client = None
+        self._quiet = contextlib.ExitStack()
+        if spec.quiet:
+            self._quiet.enter_context(_quiet_distributed_logs())
         try:
             if spec.scheduler is not None:
-                self.client = Client(spec.scheduler, timeout="10s", set_as_default=False)
+                # Dask's own connect timeout does not cover the handshake: a web
+                # server on that port would hold Client() forever.
+                probe_scheduler(spec.scheduler)
+                try:
+                    self.client = Client(
+                        spec.scheduler, timeout=f"{CONNECT_SECONDS}s", set_as_default=False
+                    )
+                except BaseException as exc:
+                    _discard_half_made_client(exc)
+                    raise
+                # Tiles sent to a scheduler without workers would wait for ever.
+                try:
+                    self.client.wait_for_workers(1, timeout=2 * CONNECT_SECONDS)
+                except Exception:  # noqa: BLE001 - Dask's TimeoutError
+                    raise ClusterError(
+                        f"The Dask scheduler {spec.scheduler} has no workers (none joined "
+                        f"within {2 * CONNECT_SECONDS:g} s); start some with "
+                        f"'dask worker {spec.scheduler}'."
+                    ) from None
             else:
-                self._cluster = LocalCluster(
-                    n_workers=spec.workers,
-                    threads_per_worker=spec.threads_per_worker,
-                    processes=True,
-                    memory_limit=spec.memory_limit,
-                    dashboard_address=None,
-                    # No dashboard; its bare HTTP server (metrics) on a free port, so
-                    # two clusters on one machine never fight over 8787.
-                    scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
-                    silence_logs=logging.ERROR,
-                )
+                if spec.quiet:
+                    _quiet_resource_tracker()
+                with _workers_ignore_ctrl_c():
+                    self._cluster = LocalCluster(
+                        n_workers=spec.workers,
+                        threads_per_worker=spec.threads_per_worker,
+                        processes=True,
+                        memory_limit=spec.memory_limit,
+                        dashboard_address=None,
+                        # No dashboard; its bare HTTP server (metrics) on a free port, so
+                        # two clusters on one machine never fight over 8787.
+                        scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                        silence_logs=_SILENT if spec.quiet else logging.ERROR,
+                    )
                 self.client = Client(self._cluster, set_as_default=False)
+                if spec.quiet:
+                    # Only local workers: a shared cluster's logs are its owner's.
+                    self.client.register_plugin(_quiet_worker_plugin())
                 if spec.pin_cores:
                     self.client.run(_pin_to_core)
             # Workers are long-lived: their libraries load once, not in the first tile.
             with contextlib.suppress(Exception):
                 self.client.run(_preload_modules)
+        except ClusterError:
+            self.close()
+            raise
         except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, Dask's own
             self.close()
             where = spec.scheduler or f"a local cluster of {spec.workers} workers"
@@ -222,13 +506,18 @@ class TileCluster:
         """Close the client and the local cluster; safe to call twice."""
         client, cluster = self.client, self._cluster
         self.client, self._cluster = None, None
-        if client is not None:
-            # Closing a connection to a scheduler that is already gone.
-            with contextlib.suppress(Exception):
-                client.close()
-        if cluster is not None:
-            with contextlib.suppress(Exception):  # workers already gone
-                cluster.close()
+        try:
+            if client is not None:
+                # Closing a connection to a scheduler that is already gone.
+                with contextlib.suppress(Exception):
+                    client.close(timeout=CONNECT_SECONDS)
+                # Whatever happened, its __del__ must not try again at exit.
+                client.status = "closed"
+            if cluster is not None:
+                with contextlib.suppress(Exception):  # workers already gone
+                    cluster.close()
+        finally:
+            self._quiet.close()
 
     @property
     def n_workers(self) -> int:
@@ -306,6 +595,57 @@ class TileRun(TileOutcome):
     failed: dict[TileId, str]
     seconds: float
     n_workers: int
+
+
+def _error_text(error: BaseException | None) -> str:
+    """One line about a tile's error: our messages as they are, others with their type."""
+    ours = isinstance(error, BuildScanError)
+    text = str(error) if ours else f"{type(error).__name__}: {error}"
+    return " ".join(text.split())
+
+
+#: Tile ids a failure message lists before it says how many more there are.
+_LISTED_TILES = 12
+
+
+def failed_tiles_message(failed: dict[TileId, str], n_tiles: int) -> str:
+    """One line naming the failed tiles, grouped by their error.
+
+    >>> failed_tiles_message({"0_1": "boom", "2_0": "boom"}, 4)
+    '2 of 4 tiles failed: 0_1, 2_0 (boom)'
+    """
+    by_error: dict[str, list[TileId]] = {}
+    for tile_id, error in failed.items():
+        by_error.setdefault(" ".join(str(error).split()), []).append(tile_id)
+    parts = []
+    for error, ids in sorted(by_error.items(), key=lambda item: -len(item[1])):
+        ids = sorted(ids, key=_tile_order)
+        listed = ", ".join(ids[:_LISTED_TILES])
+        if len(ids) > _LISTED_TILES:
+            listed += f" and {len(ids) - _LISTED_TILES} more"
+        parts.append(f"{listed} ({error.rstrip('.')})")
+    noun = "tile" if n_tiles == 1 else "tiles"
+    return f"{len(failed)} of {n_tiles} {noun} failed: " + "; ".join(parts)
+
+
+def _tile_order(tile_id: TileId) -> tuple:
+    try:
+        return (0, *(int(v) for v in str(tile_id).split("_")))
+    except ValueError:
+        return (1, str(tile_id))
+
+
+def require_all_tiles(failed: dict[TileId, str], n_tiles: int, operation: str) -> None:
+    """Raise :class:`TileFailureError` when any tile failed; its message names them.
+
+    A tiled result with missing tiles is silently incomplete: callers that
+    write it must have been asked for partial output.
+    """
+    if failed:
+        raise TileFailureError(
+            f"{operation} is incomplete, so nothing was written: "
+            f"{failed_tiles_message(failed, n_tiles)}."
+        )
 
 
 def _tile_size(store: TileStore, tile_id: TileId) -> int:
@@ -397,8 +737,7 @@ def map_tiles(
                 if future.status == "finished":
                     results[tid] = future.result()
                 else:
-                    error = future.exception()
-                    failed[tid] = f"{type(error).__name__}: {error}"
+                    failed[tid] = _error_text(future.exception())
                 finished = len(results) + len(failed)
                 report(
                     progress,

@@ -38,6 +38,9 @@ _CHUNK = 65_536
 #: Largest number of voxels along one axis: beyond 2**40 the float64 cell
 #: coordinates lose whole cells (and such a grid is surely a unit mistake).
 _MAX_CELLS_PER_AXIS = 2**40
+#: Smoothing sigmas outside this range are typing mistakes (a nanometre to a thousand km).
+_MIN_SIGMA, _MAX_SIGMA = 1e-9, 1e9
+_MAX_SOR_NEIGHBOURS = 1000
 
 
 # --------------------------------------------------------------------------------------
@@ -100,7 +103,7 @@ def _group_by_voxel(
     if np.any(extent > _MAX_CELLS_PER_AXIS):
         raise InvalidParameterError(
             f"Voxel size {size:g} is too small for layer '{layer}': its grid would have "
-            f"{int(extent.max()):,} cells along one axis (at most {_MAX_CELLS_PER_AXIS:,})."
+            f"{float(extent.max()):.3g} cells along one axis (at most {_MAX_CELLS_PER_AXIS:,})."
         )
     cells = cells.astype(np.int64)
     if float(np.prod(extent)) < 2.0**62:
@@ -284,8 +287,19 @@ class OutlierParams:
     two_sided: bool = False
 
     def __post_init__(self) -> None:
-        if isinstance(self.k, bool) or int(self.k) != self.k or self.k < 1:
+        if (
+            isinstance(self.k, bool)
+            or not np.isfinite(self.k)
+            or int(self.k) != self.k
+            or self.k < 1
+        ):
             raise InvalidParameterError(f"Outlier removal needs k >= 1 neighbours, got {self.k}.")
+        # Every point keeps k neighbour distances: beyond this the table outgrows the memory
+        # of a large scan, and no outlier test needs that many neighbours.
+        if self.k > _MAX_SOR_NEIGHBOURS:
+            raise InvalidParameterError(
+                f"Outlier removal uses at most {_MAX_SOR_NEIGHBOURS:,} neighbours, got {self.k}."
+            )
         alpha = float(self.alpha)
         if not np.isfinite(alpha) or alpha <= 0:
             raise InvalidParameterError(
@@ -428,6 +442,12 @@ class SmoothingParams:
         sigma = float(self.sigma)
         if not np.isfinite(sigma) or sigma <= 0:
             raise InvalidParameterError(f"Smoothing sigma must be positive, got {self.sigma}.")
+        # The Gaussian weight divides by sigma squared, which must stay a normal float.
+        if not _MIN_SIGMA <= sigma <= _MAX_SIGMA:
+            raise InvalidParameterError(
+                f"Smoothing sigma must be between {_MIN_SIGMA:g} and {_MAX_SIGMA:g} scene "
+                f"units, got {self.sigma}."
+            )
         factor = float(self.radius_factor)
         if not np.isfinite(factor) or factor <= 0:
             raise InvalidParameterError(

@@ -47,4 +47,9 @@ def make_rng(rng: RandomLike) -> np.random.Generator:
     """Turn a seed, a Generator or None into a Generator (None: fresh entropy)."""
     if isinstance(rng, np.random.Generator):
         return rng
+    if isinstance(rng, int | np.integer) and not isinstance(rng, bool) and rng < 0:
+        # numpy refuses negative seeds with a bare ValueError; say which value is wrong.
+        from processing.errors import InvalidParameterError
+
+        raise InvalidParameterError(f"A random seed must be a whole number >= 0, got {rng}.")
     return np.random.default_rng(rng)

@@ -106,6 +106,14 @@ class QualityParams:
             raise InvalidParameterError(
                 f"Density radius must be a positive number, got {self.density_radius}."
             )
+        # Distances are compared in float32: outside 1e-9..1e9 scene units a value is a mistake.
+        for name in ("distance_threshold", "cell_size", "density_radius"):
+            value = getattr(self, name)
+            if value is not None and not 1e-9 <= value <= 1e9:
+                raise InvalidParameterError(
+                    f"{name.replace('_', ' ').capitalize()} must be between 1e-9 and 1e9 scene "
+                    f"units, got {value}."
+                )
         for name in ("histogram_bins", "max_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:

@@ -151,6 +151,17 @@ class PlaneParams:
             raise InvalidParameterError(
                 f"Distance threshold must be a positive number, got {self.distance_threshold}."
             )
+        # Distances are compared in float32; beyond 1e9 scene units a value is a typing mistake.
+        for name in ("distance_threshold", "min_width"):
+            if getattr(self, name) > 1e9:
+                raise InvalidParameterError(
+                    f"{name.replace('_', ' ').capitalize()} must be at most 1e9 scene units, "
+                    f"got {getattr(self, name)}."
+                )
+        if isinstance(self.max_iterations, int | np.integer) and self.max_iterations > 10**8:
+            raise InvalidParameterError(
+                f"Max iterations must be at most 100,000,000, got {self.max_iterations}."
+            )
         if not (0.0 < self.confidence < 1.0):
             raise InvalidParameterError(
                 f"Confidence must lie strictly between 0 and 1, got {self.confidence}."

@@ -178,6 +178,9 @@ def generate_site(
 
     if not isinstance(n_points, int | np.integer) or n_points < 1000:
         raise InvalidParameterError(f"The site needs at least 1000 points, got {n_points!r}.")
+    from processing.synthetic import check_generated_points
+
+    check_generated_points(int(n_points), "A generated site")
     if not (0.0 <= displaced_stack <= 4.0):
         raise InvalidParameterError(
             f"The stack can be displaced by 0 to 4 m (the slab's room), got {displaced_stack!r}."

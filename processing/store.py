@@ -33,6 +33,7 @@ Examples
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -90,6 +91,12 @@ class ImportParams:
         size = float(self.tile_size)
         if not np.isfinite(size) or size <= 0:
             raise InvalidParameterError(f"The tile size must be positive, got {self.tile_size}.")
+        from processing.tiles import MAX_TILE_SIZE
+
+        if size > MAX_TILE_SIZE:
+            raise InvalidParameterError(
+                f"The tile size must be at most {MAX_TILE_SIZE:g} scene units, got {self.tile_size}."
+            )
         if isinstance(self.chunk_points, bool) or int(self.chunk_points) < 1000:
             raise InvalidParameterError(
                 f"Import chunks need at least 1000 points, got {self.chunk_points}."
@@ -143,6 +150,203 @@ def _compressors():
     return (BloscCodec(cname="lz4", clevel=3, shuffle="shuffle"),)
 
 
+#: Largest root index read (bytes): a few hundred bytes per tile, so millions of tiles.
+_MAX_INDEX_BYTES = 256 * 2**20
+#: Coordinates beyond this (scene units) are a damaged index, not a survey.
+_MAX_COORDINATE = 1e12
+#: Most points one tile of the index may declare.
+_MAX_TILE_POINTS = 2**40
+_TILE_ID = re.compile(r"^(0|[1-9][0-9]{0,8})_(0|[1-9][0-9]{0,8})$")
+#: Arrays of a tile that are not per-point fields.
+_RESERVED = ("points", POINT_ID)
+
+
+def _unique_keys(pairs: list[tuple[str, object]]) -> dict:
+    """``json`` object hook: a key given twice (a tile listed twice) is an error."""
+    result: dict = {}
+    for key, value in pairs:
+        if key in result:
+            raise _IndexProblem(key, "is given twice")
+        result[key] = value
+    return result
+
+
+class _IndexProblem(Exception):
+    """One key of a store index and what is wrong with it (turned into a ProjectError)."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        super().__init__(key, problem)
+        self.key = key
+        self.problem = problem
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _vector(value, key: str, length: int) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != length or not all(map(_is_number, value)):
+        raise _IndexProblem(key, f"must be a list of {length} numbers")
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except OverflowError:
+        raise _IndexProblem(key, "holds a number too large") from None
+    if not np.all(np.isfinite(array)) or np.any(np.abs(array) > _MAX_COORDINATE):
+        raise _IndexProblem(key, f"must hold finite numbers within ±{_MAX_COORDINATE:g}")
+    return array
+
+
+def _bounds(data: dict, key: str) -> tuple[np.ndarray, np.ndarray]:
+    lo = _vector(data.get("lo"), f"{key}lo", 3)
+    hi = _vector(data.get("hi"), f"{key}hi", 3)
+    if np.any(lo > hi):
+        raise _IndexProblem(f"{key}lo", "is above 'hi'")
+    return lo, hi
+
+
+def _grid(value) -> TileGrid:
+    from processing.tiles import _MAX_TILES_PER_AXIS
+
+    if not isinstance(value, dict):
+        raise _IndexProblem("grid", "must be an object with origin, tile_size and shape")
+    origin = _vector(value.get("origin"), "grid.origin", 2)
+    size = value.get("tile_size")
+    if not _is_number(size) or not np.isfinite(size) or not 0 < size <= _MAX_COORDINATE:
+        raise _IndexProblem("grid.tile_size", "must be a positive number")
+    shape = value.get("shape")
+    if (
+        not isinstance(shape, list)
+        or len(shape) != 2
+        or not all(_is_count(v) and 1 <= v <= _MAX_TILES_PER_AXIS for v in shape)
+    ):
+        raise _IndexProblem(
+            "grid.shape", f"must be two whole numbers of tiles, 1 to {_MAX_TILES_PER_AXIS:,}"
+        )
+    try:
+        return TileGrid(origin=(origin[0], origin[1]), tile_size=float(size), shape=tuple(shape))
+    except InvalidParameterError as exc:
+        raise _IndexProblem("grid", f"is not a tile grid ({exc})") from None
+
+
+def _field_name_problem(name) -> str | None:
+    if not isinstance(name, str) or not name or len(name) > 255:
+        return "is not a field name"
+    if name in _RESERVED or name.startswith(".") or any(c in name for c in "/\\\0"):
+        return "is not a usable field name"
+    return None
+
+
+def _fields(value) -> dict[str, dict]:
+    if not isinstance(value, dict):
+        raise _IndexProblem("fields", "must be an object of field name -> dtype and shape")
+    fields = {}
+    for name, spec in value.items():
+        key = f"fields.{name}"
+        problem = _field_name_problem(name)
+        if problem:
+            raise _IndexProblem(key, problem)
+        if not isinstance(spec, dict):
+            raise _IndexProblem(key, "must be an object with dtype and shape")
+        dtype_text = spec.get("dtype")
+        try:
+            if not isinstance(dtype_text, str) or len(dtype_text) > 16:
+                raise TypeError
+            dtype = np.dtype(dtype_text)
+        except (TypeError, ValueError, SyntaxError):
+            raise _IndexProblem(f"{key}.dtype", f"is {dtype_text!r}, not a data type") from None
+        if dtype.kind not in "biuf" or dtype.itemsize > 8:
+            raise _IndexProblem(f"{key}.dtype", f"is {dtype_text!r}, not a numeric data type")
+        shape = spec.get("shape")
+        if (
+            not isinstance(shape, list)
+            or len(shape) > 2
+            or not all(_is_count(v) and 1 <= v <= 4096 for v in shape)
+        ):
+            raise _IndexProblem(f"{key}.shape", "must be a list of at most 2 sizes of 1-4096")
+        fields[name] = {"dtype": dtype.str, "shape": list(shape)}
+    return fields
+
+
+def _class_names(value) -> dict[str, dict[int, str]]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise _IndexProblem("class_names", "must be an object of field -> code -> name")
+    names: dict[str, dict[int, str]] = {}
+    for field_name, table in value.items():
+        key = f"class_names.{field_name}"
+        if not isinstance(table, dict):
+            raise _IndexProblem(key, "must be an object of code -> name")
+        codes = {}
+        for code, label in table.items():
+            try:
+                number = int(code)
+            except ValueError:
+                raise _IndexProblem(f"{key}.{code}", "is not a class code") from None
+            if abs(number) > 2**63 or not isinstance(label, str):
+                raise _IndexProblem(f"{key}.{code}", "must map a class code to a name")
+            codes[number] = label
+        names[str(field_name)] = codes
+    return names
+
+
+def _tile_index(value, grid: TileGrid) -> dict[TileId, TileInfo]:
+    if not isinstance(value, dict):
+        raise _IndexProblem("tiles", "must be an object of tile id -> count and bounds")
+    tiles = {}
+    for tile_id, info in value.items():
+        key = f"tiles.{tile_id}"
+        match = _TILE_ID.match(tile_id)
+        if match is None:
+            raise _IndexProblem(key, "is not a tile id (COLUMN_ROW)")
+        column, row = int(match.group(1)), int(match.group(2))
+        if column >= grid.shape[0] or row >= grid.shape[1]:
+            raise _IndexProblem(key, f"is outside the {grid.shape[0]} x {grid.shape[1]} grid")
+        if not isinstance(info, dict):
+            raise _IndexProblem(key, "must be an object with count, lo and hi")
+        count = info.get("count")
+        if not _is_count(count) or not 1 <= count <= _MAX_TILE_POINTS:
+            raise _IndexProblem(f"{key}.count", "must be a whole number of points >= 1")
+        lo, hi = _bounds(info, f"{key}.")
+        tiles[tile_id] = TileInfo(tile_id, count, lo, hi)
+    return tiles
+
+
+def _read_index(path: Path) -> dict:
+    """The root attributes of the store at ``path``, every key checked."""
+    meta_path = path / "zarr.json"
+    try:
+        if meta_path.stat().st_size > _MAX_INDEX_BYTES:
+            raise ProjectError(
+                f"{path} is not a BuildScan tile store: its zarr.json is larger than "
+                f"{_MAX_INDEX_BYTES // 2**20} MB."
+            )
+        meta = json.loads(meta_path.read_text(encoding="utf-8"), object_pairs_hook=_unique_keys)
+    except _IndexProblem as problem:
+        raise ProjectError(
+            f"The tile store {path} has a damaged index: '{problem.key}' {problem.problem}."
+        ) from None
+    except RecursionError:
+        raise ProjectError(
+            f"{path} is not a BuildScan tile store: its zarr.json is nested too deeply."
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise ProjectError(f"{path} is not a BuildScan tile store: {exc}") from exc
+    attrs = meta.get("attributes") if isinstance(meta, dict) else None
+    if not isinstance(attrs, dict) or attrs.get("format") != STORE_FORMAT:
+        raise ProjectError(f"{path} is not a BuildScan tile store (no '{STORE_FORMAT}').")
+    version = attrs.get("version", 0)
+    if not _is_count(version) or version < 0:
+        raise ProjectError(f"The tile store {path} has a damaged index: 'version' is {version!r}.")
+    if version > STORE_VERSION:
+        raise ProjectError(f"{path} was written by a newer BuildScan (store version {version}).")
+    return attrs
+
+
 class TileStore:
     """A tile store on disk (read side). Cheap to open; pickles as its path.
 
@@ -162,30 +366,40 @@ class TileStore:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        meta_path = self.path / "zarr.json"
+        attrs = _read_index(self.path)
         try:
-            meta = json.loads(meta_path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise ProjectError(f"{self.path} is not a BuildScan tile store: {exc}") from exc
-        attrs = meta.get("attributes", {})
-        if attrs.get("format") != STORE_FORMAT:
-            raise ProjectError(f"{self.path} is not a BuildScan tile store (no '{STORE_FORMAT}').")
-        if int(attrs.get("version", 0)) > STORE_VERSION:
+            self._load_index(attrs)
+        except _IndexProblem as problem:
             raise ProjectError(
-                f"{self.path} was written by a newer BuildScan (store version {attrs['version']})."
-            )
+                f"The tile store {self.path} has a damaged index: '{problem.key}' "
+                f"{problem.problem}."
+            ) from None
+
+    def _load_index(self, attrs: dict) -> None:
+        """Every key of the index checked; raises :class:`_IndexProblem` for the first wrong one."""
+        for key in ("shift", "lo", "hi", "grid", "fields", "tiles"):
+            if key not in attrs:
+                raise _IndexProblem(key, "is missing")
         self.meta = attrs
-        self.shift = np.asarray(attrs["shift"], dtype=np.float64)
-        self.bounds = (np.asarray(attrs["lo"], dtype=np.float64), np.asarray(attrs["hi"], float))
-        self.grid = TileGrid.from_dict(attrs["grid"])
-        self.fields: dict[str, dict] = dict(attrs["fields"])
-        self.class_names = {
-            name: {int(code): label for code, label in names.items()}
-            for name, names in attrs.get("class_names", {}).items()
-        }
-        self.sources: list[str] = list(attrs.get("sources", []))
-        self.name: str = attrs.get("name", self.path.stem)
-        self.tiles = {tid: TileInfo.from_dict(tid, info) for tid, info in attrs["tiles"].items()}
+        self.shift = _vector(attrs["shift"], "shift", 3)
+        self.bounds = _bounds(attrs, "")
+        self.grid = _grid(attrs["grid"])
+        self.fields: dict[str, dict] = _fields(attrs["fields"])
+        self.class_names = _class_names(attrs.get("class_names"))
+        sources = attrs.get("sources", [])
+        if not isinstance(sources, list) or not all(isinstance(p, str) for p in sources):
+            raise _IndexProblem("sources", "must be a list of file names")
+        self.sources: list[str] = list(sources)
+        name = attrs.get("name", self.path.stem)
+        if not isinstance(name, str):
+            raise _IndexProblem("name", "must be a text")
+        self.name: str = name
+        if not isinstance(attrs.get(_RGB16, False), bool):
+            raise _IndexProblem(_RGB16, "must be true or false")
+        self.tiles = _tile_index(attrs["tiles"], self.grid)
+        declared = attrs.get("n_points")
+        if declared is not None and declared != sum(t.count for t in self.tiles.values()):
+            raise _IndexProblem("n_points", "differs from the points of its tiles")
 
     def __reduce__(self):
         return (TileStore, (str(self.path),))
@@ -230,17 +444,56 @@ class TileStore:
                 f"The store {self.path} has no field {', '.join(map(repr, unknown))} "
                 f"(its fields: {', '.join(self.fields) or 'none'})."
             )
-        points = np.asarray(group["points"][:], dtype=np.float64)
+        points = self._column(group, tile_id, "points", (3,), "f").astype(np.float64, copy=False)
         values = {}
         for name in names:
-            array = np.asarray(group[name][:])
+            tail = tuple(self.fields[name]["shape"])
+            array = self._column(group, tile_id, name, tail, "biuf")
             if name == RGB and array.dtype == np.uint16:
                 # Raw LAS colours: the 8/16-bit decision was made over the whole import.
                 array = array // np.uint16(257) if self.meta.get(_RGB16) else array
                 array = array.astype(np.uint8)
             values[name] = array
-        ids = np.asarray(group[POINT_ID][:]) if with_ids else None
+        ids = self._column(group, tile_id, POINT_ID, (), "iu") if with_ids else None
         return points, values, ids
+
+    def _column(self, group, tile_id: TileId, name: str, tail: tuple, kinds: str) -> np.ndarray:
+        """One array of a tile, checked against the index before and after it is decoded.
+
+        The shape and chunks are checked first, so a damaged array header cannot
+        make the read allocate more than the index says the tile holds.
+        """
+        count = self.tiles[tile_id].count
+
+        def damaged(problem: str) -> ScanReadError:
+            return ScanReadError(self.path, f"tile '{tile_id}' is damaged: {problem}.")
+
+        try:
+            array = group[name]
+        except KeyError:
+            raise damaged(f"its array '{name}' is missing") from None
+        except Exception as exc:  # noqa: BLE001 - zarr's errors for damaged metadata
+            raise damaged(f"its array '{name}' cannot be opened ({exc})") from exc
+        try:
+            shape, chunks, dtype = tuple(array.shape), tuple(array.chunks), np.dtype(array.dtype)
+        except Exception as exc:  # noqa: BLE001 - a group in its place, an odd chunk grid
+            raise damaged(f"'{name}' is not an array ({exc})") from exc
+        if shape != (count, *tail):
+            raise damaged(f"its array '{name}' has shape {shape}, the index says {(count, *tail)}")
+        if (
+            len(chunks) != len(shape)
+            or not 1 <= chunks[0] <= max(count, _ROWS_PER_CHUNK)
+            or tuple(chunks[1:]) != tail
+        ):
+            raise damaged(f"its array '{name}' has chunks {chunks}")
+        if dtype.kind not in kinds:
+            raise damaged(f"its array '{name}' holds {dtype}")
+        try:
+            return np.asarray(array[:])
+        except Exception as exc:  # noqa: BLE001 - codec errors of a damaged chunk
+            raise damaged(
+                f"its array '{name}' cannot be decoded ({type(exc).__name__}: {exc})"
+            ) from exc
 
     def _cloud(self, points, values, name) -> PointCloud:
         class_names = {k: v for k, v in self.class_names.items() if k in values}
@@ -254,7 +507,7 @@ class TileStore:
         return self._cloud(points, values, f"{self.name} tile {tile_id}")
 
     def point_ids(self, tile_id: TileId) -> np.ndarray:
-        return np.asarray(self._tile_group(tile_id)[POINT_ID][:])
+        return self._column(self._tile_group(tile_id), tile_id, POINT_ID, (), "iu")
 
     def tiles_in(self, box: tuple[float, float, float, float], grow: float = 0.0) -> list[TileId]:
         """Tiles whose bounding box (spatial index) meets ``box`` grown by ``grow``."""
@@ -278,7 +531,11 @@ class TileStore:
         """
         box = self.grid.tile_box(tile_id)
         parts_points, parts_fields, parts_ids, parts_core = [], [], [], []
-        for other in self.tiles_in(box, halo):
+        others = self.tiles_in(box, halo)
+        if tile_id not in others:
+            # Its index box says it lies elsewhere (a damaged index): its own points still count.
+            others.insert(0, tile_id)
+        for other in others:
             points, values, ids = self.read_arrays(other, fields, with_ids=True)
             if other == tile_id:
                 keep = np.ones(len(points), dtype=bool)
@@ -656,6 +913,14 @@ def _laz_backend():
 def _open_las(path: Path):
     import laspy
 
+    from processing.io.las import check_las_header
+
+    # The checks read_scan makes (counts against the file size, finite non-zero
+    # scales and offsets) before laspy trusts the header.
+    try:
+        check_las_header(path)
+    except ScanReadError as exc:
+        raise ScanReadError(path, f"the file is truncated or corrupt: {exc.problem}") from None
     try:
         return laspy.open(path, laz_backend=_laz_backend())
     except Exception as exc:  # noqa: BLE001 - laspy's errors for a bad header
@@ -829,9 +1094,12 @@ def import_scans(
     las_names: list[str] = []
     has_rgb = False
     class_names: dict = {}
+    from processing.atomic import register_input
+
     for path in files:
         if not path.is_file():
             raise ScanReadError(path, "the file does not exist.")
+        register_input(path)  # no output of this command or session may replace it
         suffix = path.suffix.lower()
         if suffix in (".las", ".laz"):
             with _open_las(path) as reader:
@@ -839,8 +1107,13 @@ def import_scans(
                 count = int(header.point_count)
                 if count == 0:
                     raise ScanReadError(path, "the file contains no points.")
-                mins = np.nan_to_num(np.asarray(header.mins, dtype=np.float64))
-                maxs = np.nan_to_num(np.asarray(header.maxs, dtype=np.float64))
+                mins = np.asarray(header.mins, dtype=np.float64)
+                maxs = np.asarray(header.maxs, dtype=np.float64)
+                if not (np.all(np.isfinite(mins)) and np.all(np.isfinite(maxs))):
+                    # The tile grid is laid out from these before any point is read.
+                    raise ScanReadError(
+                        path, "the header's bounds are not finite numbers (damaged header)."
+                    )
                 if field_spec is None:
                     from processing.classes import ASPRS_CLASS_NAMES
                     from processing.io.las import _stored_class_names
@@ -1019,13 +1292,15 @@ def export_las(
     """
     import laspy
 
-    from processing.atomic import atomic_output
+    from processing.atomic import atomic_output, check_output_path
     from processing.io._common import columns_for_export
     from processing.io.las import _STANDARD_TYPES, DEFAULT_SCALE
 
     target = Path(path)
     if target.suffix.lower() not in (".las", ".laz"):
         raise ScanWriteError(target, "a tile store exports to .las or .laz.")
+    # Refused before any tile is read; atomic_output checks again when it opens the file.
+    check_output_path(target)
     if store.n_points == 0:
         raise ScanWriteError(target, f"the store {store.path} has no points.")
     label = label_field or (CLASSIFICATION if CLASSIFICATION in store.fields else None)

@@ -36,6 +36,19 @@ from processing.cloud import INTENSITY, RGB, PointCloud
 from processing.errors import InvalidParameterError
 from processing.progress import RandomLike, make_rng
 
+#: Most points a generated scan may have: 200 M points already take several GB in memory.
+MAX_GENERATED_POINTS = 200_000_000
+
+
+def check_generated_points(n_points: int, what: str = "A generated scan") -> None:
+    """Refuse a point count beyond :data:`MAX_GENERATED_POINTS` before anything is allocated."""
+    if n_points > MAX_GENERATED_POINTS:
+        raise InvalidParameterError(
+            f"{what} may have at most {MAX_GENERATED_POINTS:,} points (about "
+            f"{MAX_GENERATED_POINTS * 40 / 1e9:.0f} GB in memory), got {n_points:,}."
+        )
+
+
 TRUTH = "truth"
 KINDS = ("temple", "hall")
 
@@ -254,6 +267,7 @@ def generate_building(
     """
     if isinstance(n_points, bool) or not isinstance(n_points, int | np.integer) or n_points < 10:
         raise InvalidParameterError(f"Number of points must be an integer >= 10, got {n_points!r}.")
+    check_generated_points(int(n_points))
     if kind not in KINDS:
         raise InvalidParameterError(f"Building kind must be one of {KINDS}, got {kind!r}.")
     if not (math.isfinite(noise) and noise >= 0):

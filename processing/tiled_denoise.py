@@ -40,7 +40,14 @@ from processing.denoise.features import (
 from processing.denoise.pipeline import DenoiseParams, DenoiseResult, denoise
 from processing.denoise.vae import TrainedVae
 from processing.errors import InvalidParameterError
-from processing.parallel import TileCluster, TiledOutput, TileOutcome, map_tiles
+from processing.parallel import (
+    TileCluster,
+    TiledOutput,
+    TileFailureError,
+    TileOutcome,
+    failed_tiles_message,
+    map_tiles,
+)
 from processing.preprocess import OutlierParams
 from processing.progress import CancelFlag, ProgressCallback, check_cancel, report, sub_progress
 from processing.store import StoreWriter, TileStore
@@ -334,9 +341,11 @@ def denoise_store(
         )  # fmt: skip
         timings["features"] = time.perf_counter() - step
         if featured.failed:
-            raise InvalidParameterError(
-                "Denoise features failed on tiles "
-                + "; ".join(f"{t}: {e}" for t, e in featured.failed.items())
+            # The model is fitted on a sample of every tile: without some it is another model.
+            raise TileFailureError(
+                "Denoising cannot fit its model: computing the features, "
+                + failed_tiles_message(featured.failed, len(src.tile_ids))
+                + "."
             )
         check_cancel(cancel)
         step = time.perf_counter()

@@ -36,6 +36,8 @@ TileId = str
 #: Most tiles along one axis: a 50 m grid over 500 km; beyond that the tile
 #: size is surely a unit mistake.
 _MAX_TILES_PER_AXIS = 10_000
+#: Largest tile edge (scene units): a store's index refuses coordinates beyond 1e12.
+MAX_TILE_SIZE = 1e9
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,10 @@ class TileGrid:
         size = float(self.tile_size)
         if not np.isfinite(size) or size <= 0:
             raise InvalidParameterError(f"The tile size must be positive, got {self.tile_size}.")
+        if size > MAX_TILE_SIZE:
+            raise InvalidParameterError(
+                f"The tile size must be at most {MAX_TILE_SIZE:g} scene units, got {self.tile_size}."
+            )
         columns, rows = (int(v) for v in self.shape)
         if columns < 1 or rows < 1:
             raise InvalidParameterError(f"A tile grid needs at least one tile, got {self.shape}.")
@@ -77,14 +83,16 @@ class TileGrid:
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
         extent = np.maximum(hi[:2] - lo[:2], 0.0)
-        # floor + 1: a point on the max edge still falls inside the last tile.
-        counts = np.floor(extent / size).astype(np.int64) + 1
-        if np.any(counts > _MAX_TILES_PER_AXIS):
+        # floor + 1: a point on the max edge still falls inside the last tile. Compared as
+        # floats first: a tiny tile would overflow the int64 count.
+        ratio = np.floor(extent / size) + 1
+        if np.any(ratio > _MAX_TILES_PER_AXIS):
             raise InvalidParameterError(
                 f"Tile size {size:g} is too small for a scan {extent[0]:.1f} x {extent[1]:.1f} "
-                f"wide: it would make {int(counts.max()):,} tiles along one axis "
+                f"wide: it would make {float(ratio.max()):.3g} tiles along one axis "
                 f"(at most {_MAX_TILES_PER_AXIS:,})."
             )
+        counts = ratio.astype(np.int64)
         return cls(origin=(lo[0], lo[1]), tile_size=size, shape=(int(counts[0]), int(counts[1])))
 
     @property

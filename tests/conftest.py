@@ -19,6 +19,15 @@ def pytest_configure(config: pytest.Config) -> None:
         os.environ.setdefault("QT_QPA_PLATFORM", "offscreen")
 
 
+@pytest.fixture(autouse=True)
+def own_input_files():
+    """Each test's reads are its own: files read by earlier tests never block its outputs."""
+    from processing.atomic import input_scope
+
+    with input_scope():
+        yield
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The folder of real scans; skips the test with a reason when it is absent."""

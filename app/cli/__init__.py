@@ -20,9 +20,13 @@ suggest ``--debug`` for the traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import signal
 import sys
+import threading
 import traceback
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from app.cli.arguments import (
@@ -329,11 +333,78 @@ def _open_gui(paths: list[str], debug: bool) -> int:
         )
 
 
+#: Exit status and message when SIGINT (Ctrl-C) or SIGTERM stops a command: 128 + signal.
+_STOPPED = {
+    signal.SIGINT: (128 + signal.SIGINT, "interrupted."),
+    signal.SIGTERM: (128 + signal.SIGTERM, "terminated."),
+}
+
+
+@contextlib.contextmanager
+def _stop_on_signals() -> Iterator[list[int]]:
+    """While the block runs, SIGINT and SIGTERM unwind it like Ctrl-C; yields the signals seen.
+
+    Unwinding by KeyboardInterrupt lets every atomic output remove its temporary
+    file. The signal is recorded before it is raised, so a writer library that
+    turns the interruption into its own error (lazrs reports an I/O error) still
+    ends the command as interrupted, not as a failed write.
+    """
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received  # handlers can only be installed from the main thread
+        return
+
+    def stop(signum, _frame) -> None:
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {}
+    for signum in _STOPPED:
+        with contextlib.suppress(ValueError, OSError):
+            previous[signum] = signal.signal(signum, stop)
+    try:
+        yield received
+    finally:
+        for signum, handler in previous.items():
+            with contextlib.suppress(ValueError, OSError, TypeError):
+                signal.signal(signum, handler)
+
+
+def _exit_at_once_on_signals() -> None:
+    """After the command: SIGINT/SIGTERM end the process with 130/143 and one line.
+
+    The command's outputs are complete by now (each was renamed into place), so
+    nothing needs unwinding; a signal during the interpreter's shutdown would
+    otherwise kill it by the signal itself, or print a KeyboardInterrupt traceback.
+    """
+
+    def leave(signum, _frame) -> None:
+        code, message = _STOPPED[signum]
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        with contextlib.suppress(OSError):
+            os.write(2, f"{PROG}: error: {message}\n".encode())
+        os._exit(code)
+
+    if threading.current_thread() is threading.main_thread():
+        for signum in _STOPPED:
+            with contextlib.suppress(ValueError, OSError):
+                signal.signal(signum, leave)
+
+
+def _stopped(received: list[int]) -> int:
+    code, message = _STOPPED.get(received[0], _STOPPED[signal.SIGINT])
+    return _fail(message, code)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run BuildScan with command-line arguments ``argv`` (default: ``sys.argv[1:]``).
 
-    Returns the exit status: 0 success, 1 unexpected error, 2 usage or input error.
+    Returns the exit status: 0 success, 1 unexpected error, 2 usage or input error,
+    130 interrupted (SIGINT), 143 terminated (SIGTERM).
     """
+    own_process = argv is None  # the process's entry point, not a test calling in
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     without_debug = [arg for arg in argv if arg != "--debug"]
@@ -348,28 +419,50 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return EXIT_OK
 
+    if own_process:
+        # Outside the command's own handlers (which restore these when it ends).
+        _exit_at_once_on_signals()
+    return _run_command(args)
+
+
+def _run_command(args: argparse.Namespace) -> int:
+    """Run the parsed command under the signal handlers and its own input scope."""
+    from processing.atomic import input_scope
+
+    with _stop_on_signals() as received:
+        try:
+            # The files this command reads are its own: no output may replace one of them.
+            with input_scope():
+                result = args.run(args)
+                emit_result(args, result, args.summary)
+        except BaseException as error:
+            if received:
+                # Whatever the signal became on its way out (an I/O error of the writer).
+                return _stopped(received)
+            return _command_failed(error, args.debug)
+        if received:
+            return _stopped(received)
+        return EXIT_OK
+
+
+def _command_failed(error: BaseException, debug: bool) -> int:
+    """The exit status and one stderr line for a command that raised ``error``."""
     from processing.errors import BuildScanError
 
-    try:
-        result = args.run(args)
-        emit_result(args, result, args.summary)
-        return EXIT_OK
-    except (BuildScanError, UsageError) as error:
-        if args.debug:
-            traceback.print_exc()
+    if isinstance(error, KeyboardInterrupt):
+        return _fail("interrupted.", 128 + signal.SIGINT)
+    if not isinstance(error, Exception):
+        raise error  # SystemExit and the like keep their meaning
+    if debug:
+        traceback.print_exc()
+    if isinstance(error, (BuildScanError, UsageError)):
         return _fail(str(error), EXIT_USAGE)
-    except OSError as error:
+    if isinstance(error, OSError):
         # The readers and writers wrap what they expect; this is the file system saying no.
-        if args.debug:
-            traceback.print_exc()
         where = f"{error.filename}: " if error.filename else ""
         return _fail(f"{where}{error.strerror or error}", EXIT_USAGE)
-    except KeyboardInterrupt:
-        return _fail("interrupted.", 130)
-    except Exception as error:  # noqa: BLE001 - the last line of defence of a command-line tool
-        if args.debug:
-            traceback.print_exc()
-        return _fail(
-            f"unexpected {type(error).__name__}: {error} (run with --debug for the traceback)",
-            EXIT_UNEXPECTED,
-        )
+    # The last line of defence of a command-line tool.
+    return _fail(
+        f"unexpected {type(error).__name__}: {error} (run with --debug for the traceback)",
+        EXIT_UNEXPECTED,
+    )

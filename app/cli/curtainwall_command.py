@@ -10,7 +10,7 @@ from typing import Any
 
 from app.cli.arguments import UsageError, non_negative_float, origin, positive_float, positive_int
 from app.cli.output import format_number
-from app.cli.steps import check_folder, check_output, field_values, read_input
+from app.cli.steps import check_folder, check_output, field_values, read_input, register_inputs
 
 
 def add_curtainwall_parser(commands, common: argparse.ArgumentParser) -> None:
@@ -100,6 +100,8 @@ def run_curtainwall(args: argparse.Namespace) -> dict[str, Any]:
         iterations=args.iterations,
         merge_tolerance=args.merge,
     )
+    # Known before the outputs are checked, so an output naming the scan is refused up front.
+    register_inputs(args.file)
     if args.out is not None:
         check_folder(args.out)
     if args.csv is not None:

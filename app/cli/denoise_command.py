@@ -13,7 +13,7 @@ import numpy as np
 
 from app.cli.arguments import non_negative_float, positive_float, positive_int
 from app.cli.output import format_number
-from app.cli.steps import check_folder, check_output, read_input
+from app.cli.steps import check_folder, check_output, read_input, register_inputs
 
 METHOD_CHOICES = ("kmeans", "agglomerative", "spectral", "gmm", "threshold")
 PLANE_FIELD = "plane_id"
@@ -210,6 +210,8 @@ def run_denoise(args: argparse.Namespace) -> dict[str, Any]:
     from processing.denoise import denoise
     from processing.io import write_scan
 
+    # Known before the outputs are checked, so an output naming the scan is refused up front.
+    register_inputs(args.file)
     if wants_tiled(args):
         return run_denoise_tiled(args)
     if args.file is None:
@@ -285,6 +287,7 @@ def run_quality(args: argparse.Namespace) -> dict[str, Any]:
     from processing.quality import QualityParams, assess_quality
 
     params = QualityParams(distance_threshold=args.distance, density_radius=args.radius)
+    register_inputs(args.file)
     if args.out is not None:
         check_output(args.out)
     total_start = time.perf_counter()

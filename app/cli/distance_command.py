@@ -11,26 +11,23 @@ import numpy as np
 
 from app.cli.arguments import UsageError
 from app.cli.output import format_number
-from app.cli.steps import check_folder, check_output, field_values, read_input
+from app.cli.steps import check_folder, check_output, field_values, read_input, register_inputs
 
 
 def read_reference(path: str, current_shift: np.ndarray):
     """A design model (mesh, IFC) or, for scan formats, a point-cloud reference."""
-    from processing.errors import ScanReadError
     from processing.io import read_scan
-    from processing.models import MODEL_EXTENSIONS, load_design_model
+    from processing.models import MODEL_EXTENSIONS, PointCloudNotMeshError, load_design_model
 
     target = Path(path)
     suffix = target.suffix.lower()
-    # A PLY may hold a mesh or a scan: it is tried as a mesh first.
+    # A PLY may hold a mesh or a scan: it is tried as a mesh first. Only a PLY without
+    # faces is a scan; a damaged mesh must not be measured against its bare vertices.
     if suffix == ".ply":
         try:
             return load_design_model(target, current_shift=current_shift)
-        except ScanReadError as mesh_error:
-            try:
-                return read_scan(target, current_shift=current_shift)
-            except ScanReadError:
-                raise mesh_error from None
+        except PointCloudNotMeshError:
+            return read_scan(target, current_shift=current_shift)
     if suffix in MODEL_EXTENSIONS:
         return load_design_model(target, current_shift=current_shift)
     return read_scan(target, current_shift=current_shift)
@@ -42,6 +39,9 @@ def run_distance(args: argparse.Namespace) -> dict[str, Any]:
     from processing.models import DesignModel
     from processing.risk import ObjectParams, RiskThresholds, classify_bands, find_risk_objects
 
+    # Known before the outputs are checked, so an output naming the scan or the model is
+    # refused before any work.
+    register_inputs(args.scan, args.model)
     if wants_tiled(args):
         return run_distance_tiled(args)
     if args.scan is None:

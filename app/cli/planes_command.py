@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from app.cli.output import format_number
-from app.cli.steps import check_output, read_input
+from app.cli.steps import check_output, read_input, register_inputs
 from processing.units import UNITS_PER_METRE
 
 
@@ -26,6 +26,8 @@ def run_planes(args: argparse.Namespace) -> dict[str, Any]:
     from processing.io import write_scan
     from processing.ransac import PlaneParams
 
+    # Known before the outputs are checked, so --out FILE is refused before any work.
+    register_inputs(args.file)
     if wants_tiled(args):
         return run_planes_tiled(args)
     if args.file is None:

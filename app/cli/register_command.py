@@ -8,7 +8,7 @@ from typing import Any
 
 from app.cli.arguments import positive_float, positive_int
 from app.cli.output import format_number
-from app.cli.steps import check_folder, check_output, read_input
+from app.cli.steps import check_folder, check_output, read_input, register_inputs
 
 #: Method names for --method (kept equal to processing.registration.METHODS,
 #: which tests check, without importing the core at parser build time).
@@ -75,6 +75,9 @@ def run_register(args: argparse.Namespace) -> dict[str, Any]:
 
     # Validate parameters and outputs before the (possibly long) reads.
     params = RegistrationParams(scale=args.scale, max_iterations=args.iterations)
+    # Known before the outputs are checked, so --out or --matrix naming SOURCE, TARGET or
+    # the --init file is refused up front.
+    register_inputs(args.source, args.target, args.init)
     if args.out is not None:
         check_output(args.out)
     if args.matrix is not None:

@@ -17,6 +17,7 @@ from app.cli.steps import (
     format_of,
     label_field_of,
     read_input,
+    register_inputs,
 )
 
 
@@ -110,6 +111,8 @@ def run_preprocess(args: argparse.Namespace) -> dict[str, Any]:
         voxel_downsample,
     )
 
+    # Known before the outputs are checked, so --out FILE is refused before any work.
+    register_inputs(args.file)
     if wants_tiled(args):
         return run_preprocess_tiled(args)
     if args.file is None:

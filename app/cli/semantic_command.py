@@ -11,7 +11,7 @@ from typing import Any
 
 from app.cli.arguments import UsageError, non_negative_float, positive_int
 from app.cli.output import format_number
-from app.cli.steps import check_folder, check_output, read_input
+from app.cli.steps import check_folder, check_output, read_input, register_inputs
 
 MODELS = ("randlanet", "pointnet2")
 
@@ -48,7 +48,11 @@ def add_semantic_parser(commands, common: argparse.ArgumentParser) -> None:
         "--crop", type=positive_int, metavar="N", help="points per inference crop"
     )
     classify.add_argument(
-        "--threads", type=positive_int, default=2, metavar="T", help="CPU threads (default 2)"
+        "--threads",
+        type=positive_int,
+        default=2,
+        metavar="T",
+        help="CPU threads (default 2; at most the machine's cores are used)",
     )
     from app.cli.tiles_command import add_tiled_options
 
@@ -98,7 +102,13 @@ def add_semantic_parser(commands, common: argparse.ArgumentParser) -> None:
         help="comma-separated input features from rgb,intensity,height (default: all available)",
     )
     train.add_argument("--seed", type=int, default=0, metavar="S")
-    train.add_argument("--threads", type=positive_int, default=2, metavar="T")
+    train.add_argument(
+        "--threads",
+        type=positive_int,
+        default=2,
+        metavar="T",
+        help="CPU threads (default 2; at most the machine's cores are used)",
+    )
     train.add_argument(
         "--init-weights",
         metavar="W.pt",
@@ -128,6 +138,7 @@ def run_classify(args: argparse.Namespace) -> dict[str, Any]:
         return run_classify_tiled(args)
     if args.scan is None:
         raise UsageError("give a scan file or --store DIR.")
+    register_inputs(args.scan, args.weights)
     if args.out is not None:
         check_output(args.out)
     if args.weights is None and args.model == "pointnet2":
@@ -194,6 +205,8 @@ def run_train(args: argparse.Namespace) -> dict[str, Any]:
 
     if Path(args.out).suffix.lower() != ".pt":
         raise UsageError(f"--out must name a .pt checkpoint, got {args.out}.")
+    # Refused before training, not after it: --out W.pt --init-weights W.pt.
+    register_inputs(*args.data, args.init_weights)
     check_folder(args.out)
     features = None
     if args.features is not None:

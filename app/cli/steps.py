@@ -9,6 +9,19 @@ import numpy as np
 from app.cli.arguments import UsageError
 
 
+def register_inputs(*paths: str | Path | None) -> None:
+    """Record the files a command is going to read, before it checks its outputs.
+
+    The output checks then refuse a name that is (or links to) one of them up
+    front, not after a long run; the writers check again when they write.
+    """
+    from processing.atomic import register_input
+
+    for path in paths:
+        if path is not None:
+            register_input(Path(path))
+
+
 def read_input(path: str):
     from processing.io import read_scan
 
@@ -57,9 +70,12 @@ def class_histogram(values: np.ndarray) -> dict[str, int]:
 
 
 def check_folder(path: str) -> None:
-    """Refuse an output whose folder is missing, before any (long) processing."""
+    """Refuse an output whose folder is missing, or that would replace an input file
+    (see :func:`register_inputs`), before any (long) processing."""
+    from processing.atomic import check_output_path
     from processing.errors import ScanWriteError
 
     target = Path(path)
     if not target.parent.is_dir():
         raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
+    check_output_path(target)

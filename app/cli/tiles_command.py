@@ -9,8 +9,10 @@
     buildscan distance --store site.zarr design.obj --scheduler tcp://host:8786 --out dist.laz
 
 A tiled run gives the same points as the untiled one (PAPERS.md §1 distributed
-part; see :mod:`processing.parallel`). A tile that fails twice is listed in
-``failed_tiles`` and left out of the output; the other tiles are written.
+part; see :mod:`processing.parallel`). A tile that fails twice fails the command
+(exit 2, the failed tiles named) and nothing is written, unless ``--partial``
+asks for the other tiles: then the failed ones are listed in ``failed_tiles``
+and in a warning.
 """
 
 from __future__ import annotations
@@ -47,6 +49,12 @@ def add_tiled_options(parser: argparse.ArgumentParser) -> None:
         metavar="SIZE",
         help=f"tile edge when a scan file is tiled on the fly (default {DEFAULT_TILE:g})",
     )
+    group.add_argument(
+        "--partial",
+        action="store_true",
+        help="write the output even if some tiles fail (they are left out and listed); "
+        "by default a failed tile fails the command and nothing is written",
+    )
 
 
 def wants_tiled(args: argparse.Namespace) -> bool:
@@ -81,18 +89,24 @@ def add_import_parser(commands, common: argparse.ArgumentParser) -> None:
 
 
 def _check_store_target(path: str) -> Path:
+    from processing.atomic import check_output_path
     from processing.errors import ScanWriteError
 
     target = Path(path)
     if not target.parent.is_dir():
         raise ScanWriteError(target, f"the folder {target.parent} does not exist.")
+    check_output_path(target)
+    if target.exists() and not target.is_dir():
+        raise ScanWriteError(target, "this is a file, not a store folder; choose another name.")
     return target
 
 
 def run_import(args: argparse.Namespace) -> dict[str, Any]:
+    from app.cli.steps import register_inputs
     from processing.store import ImportParams, import_scans
 
     params = ImportParams(tile_size=args.tile, chunk_points=args.chunk)
+    register_inputs(*args.files)
     target = _check_store_target(args.store)
     result = import_scans(args.files, target, params)
     store = result.store
@@ -123,42 +137,94 @@ def summarise_import(result: dict[str, Any]) -> str:
 def _cluster_spec(args: argparse.Namespace):
     from processing.parallel import ClusterSpec
 
+    # quiet: a failed tile is reported once, by the command, not as worker tracebacks.
     if args.scheduler is not None:
-        return ClusterSpec(scheduler=args.scheduler)
-    return ClusterSpec(workers=args.workers or 2)
+        return ClusterSpec(scheduler=args.scheduler, quiet=True)
+    return ClusterSpec(workers=args.workers or 2, quiet=True)
 
 
-@contextlib.contextmanager
-def _input_store(args: argparse.Namespace, file_arg: str):
-    """The store to process: ``--store``, or the scan file tiled into a temporary one."""
-    from processing.store import ImportParams, TileStore, import_scans
+def _given_store(args: argparse.Namespace, file_arg: str):
+    """The ``--store`` opened (its index checked), or None for a scan file to tile."""
+    from processing.store import TileStore
 
     path = getattr(args, file_arg)
     if args.store is not None and path is not None:
         raise UsageError(f"give either a scan file ({path}) or --store, not both.")
     if args.store is not None:
-        yield TileStore.open(args.store), 0.0
-        return
+        return TileStore.open(args.store)
     if path is None:
         raise UsageError("give a scan file or --store DIR.")
+    return None
+
+
+@contextlib.contextmanager
+def _input_store(args: argparse.Namespace, file_arg: str, given):
+    """The store to process: ``given``, or the scan file tiled into a temporary one."""
+    from processing.store import ImportParams, import_scans
+
+    if given is not None:
+        yield given, 0.0
+        return
     params = ImportParams(tile_size=args.tile or DEFAULT_TILE)
     with tempfile.TemporaryDirectory(prefix="buildscan-tiles-") as folder:
         start = time.perf_counter()
-        imported = import_scans([path], Path(folder) / "store", params)
+        imported = import_scans([getattr(args, file_arg)], Path(folder) / "store", params)
         yield imported.store, time.perf_counter() - start
 
 
 @contextlib.contextmanager
 def _tiled_run(args: argparse.Namespace, file_arg: str):
-    """(store, import seconds, scratch folder, cluster, cluster info) of one tiled command."""
+    """(store, import seconds, scratch folder, cluster, cluster info) of one tiled command.
+
+    What can fail for the user's reasons comes first: a wrong scheduler address
+    fails in seconds, before a scan file is tiled, and an unreadable or untileable
+    scan file fails before a local cluster spends its start-up time.
+    """
     from processing.parallel import TileCluster
 
-    with (
-        _input_store(args, file_arg) as (store, import_seconds),
-        tempfile.TemporaryDirectory(prefix="buildscan-out-") as scratch,
-        TileCluster(_cluster_spec(args)) as cluster,
-    ):
+    spec = _cluster_spec(args)  # a malformed address or worker count fails here, at once
+    given = _given_store(args, file_arg)
+    with contextlib.ExitStack() as stack:
+        if spec.scheduler is not None:
+            cluster = stack.enter_context(TileCluster(spec))
+        store, import_seconds = stack.enter_context(_input_store(args, file_arg, given))
+        if spec.scheduler is None:
+            cluster = stack.enter_context(TileCluster(spec))
+        scratch = stack.enter_context(tempfile.TemporaryDirectory(prefix="buildscan-out-"))
         yield store, import_seconds, Path(scratch), cluster, cluster.describe()
+
+
+def _check_tiles(args: argparse.Namespace, failed: dict, n_tiles: int, operation: str) -> None:
+    """Refuse an incomplete result unless ``--partial``; then warn in the output.
+
+    Called before anything is written, so a refused run leaves no file.
+    """
+    from processing.parallel import TileFailureError, failed_tiles_message, require_all_tiles
+
+    if not failed:
+        return
+    if not args.partial:
+        try:
+            require_all_tiles(failed, n_tiles, operation)
+        except TileFailureError as error:
+            raise TileFailureError(f"{error} --partial writes the other tiles.") from None
+    warning = f"{failed_tiles_message(failed, n_tiles)}; their points are missing from the output."
+    args.tile_warning = warning
+    summary = args.summary
+    if not getattr(summary, "warns", False):
+
+        def warned(result: dict[str, Any]) -> str:
+            return summary(result).rstrip("\n") + f"\nwarning: {result['warning']}"
+
+        warned.warns = True
+        args.summary = warned
+
+
+def _warned(args: argparse.Namespace, result: dict[str, Any]) -> dict[str, Any]:
+    warning = getattr(args, "tile_warning", None)
+    if warning is not None:
+        result["warning"] = warning
+    return result
 
 
 def _cluster_figures(n_tiles: int, failed: dict, cluster_info, import_seconds: float) -> dict:
@@ -198,11 +264,12 @@ def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
         output = preprocess_store(
             cluster, store, Path(scratch) / "out", voxel=voxel, sor=sor, smooth=smooth
         )
+        _check_tiles(args, output.failed, len(store.tile_ids), "Preprocessing")
         start = time.perf_counter()
         out = _write_store(output.store, args.out)
         write_seconds = time.perf_counter() - start
         n_tiles = len(store.tile_ids)
-    return {
+    result = {
         "file": str(Path(args.file or args.store)),
         "store": args.store,
         "points_in": output.points_in,
@@ -214,6 +281,7 @@ def run_preprocess_tiled(args: argparse.Namespace) -> dict[str, Any]:
         "seconds": time.perf_counter() - total_start,
         "out": str(out),
     }
+    return _warned(args, result)
 
 
 def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
@@ -244,6 +312,10 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
             raise UsageError(f"the store has no field '{args.labels}'.")
         reference = read_reference(args.model, store.shift)
         tiled = distance_store(cluster, store, reference, params, Path(scratch) / "out")
+        n_tiles = len(store.tile_ids)
+        if not args.partial:
+            # Objects from part of the scan would be wrong: stop before grouping them.
+            _check_tiles(args, tiled.failed, n_tiles, "The distance map")
         result_store = tiled.store
         n_points = result_store.n_points
         # Objects are global: the tiles send their points off the design, grouped here.
@@ -255,6 +327,8 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
             ObjectParams(min_distance=thresholds.caution, label_field=args.labels),
             model=model,
         )
+        failed = {**tiled.failed, **analysis.summary.get("failed_tiles", {})}
+        _check_tiles(args, failed, n_tiles, "The distance map")
         bands = analysis.bands
         objects = [item.to_row() for item in analysis.objects]
         objects_csv = None
@@ -278,7 +352,7 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
             "thresholds": {"caution": thresholds.caution, "danger": thresholds.danger},
             "bands": bands,
             "objects": objects,
-            **_cluster_figures(len(store.tile_ids), tiled.failed, cluster_info, import_seconds),
+            **_cluster_figures(n_tiles, failed, cluster_info, import_seconds),
             "distance_seconds": tiled.seconds,
             "seconds": time.perf_counter() - total_start,
         }
@@ -287,7 +361,7 @@ def run_distance_tiled(args: argparse.Namespace) -> dict[str, Any]:
         result["out"] = str(out)
     if objects_csv is not None:
         result["objects_csv"] = str(objects_csv)
-    return result
+    return _warned(args, result)
 
 
 def _with_bands(store, thresholds, scratch: str):
@@ -326,6 +400,7 @@ def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
         tiled = classify_store(
             cluster, store, model, Path(scratch) / "out", params, label_field=args.field
         )
+        _check_tiles(args, tiled.failed, len(store.tile_ids), "Classification")
         out = _write_store(tiled.store, args.out) if args.out is not None else None
         n_tiles = len(store.tile_ids)
     points = int(sum(tiled.counts.values()))
@@ -347,7 +422,7 @@ def run_classify_tiled(args: argparse.Namespace) -> dict[str, Any]:
     }
     if out is not None:
         result["out"] = str(out)
-    return result
+    return _warned(args, result)
 
 
 def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
@@ -367,6 +442,7 @@ def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
             cluster, store, Path(scratch) / "out", params,
             sample_points=args.sample, drop=args.drop, seed=args.seed,
         )  # fmt: skip
+        _check_tiles(args, tiled.failed, len(store.tile_ids), "Denoising")
         start = time.perf_counter()
         out = _write_store(tiled.store, args.out)
         write_seconds = time.perf_counter() - start
@@ -398,7 +474,7 @@ def run_denoise_tiled(args: argparse.Namespace) -> dict[str, Any]:
     if args.report is not None:
         output["report"] = write_cluster_csv(rows, model.features.names, args.report)
     output["seconds"] = time.perf_counter() - total_start
-    return output
+    return _warned(args, output)
 
 
 def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
@@ -436,6 +512,7 @@ def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
         tiled = planes_store(
             cluster, store, Path(scratch) / "out", params, sample_points=args.sample, rng=args.seed
         )
+        _check_tiles(args, tiled.failed, len(store.tile_ids), "The plane labelling")
         out = _write_store(tiled.store, args.out)
         n_tiles = len(store.tile_ids)
     result = tiled.to_dict()
@@ -451,4 +528,4 @@ def run_planes_tiled(args: argparse.Namespace) -> dict[str, Any]:
             "out": str(out),
         }
     )
-    return result
+    return _warned(args, result)

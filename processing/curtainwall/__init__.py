@@ -175,6 +175,13 @@ class CurtainWallParams:
                 raise InvalidParameterError(
                     f"{name.replace('_', ' ').capitalize()} must be a positive distance, got {value!r}."
                 )
+            # Line and plane histograms have one bin per threshold: a tenth of a millimetre
+            # to ten kilometres keeps a facade's bins countable.
+            if not 1e-4 <= value <= 1e4:
+                raise InvalidParameterError(
+                    f"{name.replace('_', ' ').capitalize()} must be between 0.0001 and 10000, "
+                    f"got {value!r}."
+                )
         if not (math.isfinite(self.merge_tolerance) and self.merge_tolerance >= 0):
             raise InvalidParameterError(
                 f"Merge tolerance must be zero or positive, got {self.merge_tolerance!r}."

@@ -25,6 +25,7 @@ Examples
 from __future__ import annotations
 
 import math
+import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -123,6 +124,22 @@ class VaeParams:
                 raise InvalidParameterError(
                     f"VAE {name.replace('_', ' ')} must be an integer >= {low}, got {value!r}."
                 )
+        # Upper bounds catch mistyped numbers that would run for ever or fill the memory.
+        for name, high in (("epochs", 100_000), ("latent_dim", 4096)):
+            if getattr(self, name) > high:
+                raise InvalidParameterError(
+                    f"VAE {name.replace('_', ' ')} must be at most {high:,}, got {getattr(self, name)}."
+                )
+        if max(self.hidden) > 4096:
+            raise InvalidParameterError(
+                f"VAE hidden widths must be at most 4,096, got {self.hidden!r}."
+            )
+        # More torch threads than cores only compete (tens of thousands crash torch's pool).
+        try:
+            cores = max(1, len(os.sched_getaffinity(0)))
+        except (AttributeError, OSError):
+            cores = max(1, os.cpu_count() or 1)
+        object.__setattr__(self, "threads", min(int(self.threads), cores))
         if not 0.0 <= self.dropout < 1.0:
             raise InvalidParameterError(f"Dropout must lie in [0, 1), got {self.dropout}.")
         for name in ("learning_rate", "clip"):

@@ -3,7 +3,8 @@
 :func:`read_scan` returns one :class:`~processing.cloud.PointCloud` layer named
 after the file, in a local frame whose global shift is reused from the session
 when the file fits it. :func:`write_scan` restores global coordinates and
-writes atomically, never over the file a layer came from.
+writes atomically, never over the file a layer came from nor over any other
+file read so far (see :mod:`processing.atomic`).
 
 Supported formats (readers in the sibling modules):
 
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from processing.atomic import atomic_output
+from processing.atomic import atomic_output, register_input
 from processing.cloud import PointCloud
 from processing.errors import OperationCancelled, ScanReadError, ScanWriteError
 from processing.io._common import RawScan, finalize, read_head
@@ -226,12 +227,17 @@ def read_scan(
     """
     path = Path(path)
     _check_readable(path)
+    # Whatever reads a scan must not write over it (see processing.atomic).
+    register_input(path)
     check_cancel(cancel)
     report(progress, 0.0, f"Reading {path.name}")
     try:
         fmt = _choose_format(path)
-        raw = _read_raw(fmt, path, current_shift, progress, cancel)
-        cloud = finalize(raw, path, current_shift, path.stem)
+        # NaN and overflowing values are expected in damaged files; they are dropped or
+        # refused with a message, never reported as numpy warnings on stderr.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            raw = _read_raw(fmt, path, current_shift, progress, cancel)
+            cloud = finalize(raw, path, current_shift, path.stem)
         claimed = _READ_FORMATS.get(path.suffix.lower())
         if claimed != fmt:
             # Read by content; the user should still learn the name is wrong before sharing it.
@@ -262,12 +268,14 @@ def read_e57_scans(
     """
     path = Path(path)
     _check_readable(path)
+    register_input(path)
     try:
         from processing.io.e57 import merge_scans, read_e57_raw
 
         if _sniff(read_head(path)) != "e57":
             raise ScanReadError(path, "the content is not an E57 file (wrong header).")
-        scans = read_e57_raw(path)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            scans = read_e57_raw(path)
         # One shift for all scans so they stay registered to each other.
         shift = finalize(merge_scans(scans), path, current_shift, path.stem).shift
         clouds = []

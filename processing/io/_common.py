@@ -8,6 +8,8 @@ behaves the same.
 
 from __future__ import annotations
 
+import io
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +39,43 @@ class RawScan:
 def read_head(path: Path, size: int = 64) -> bytes:
     with open(path, "rb") as handle:
         return handle.read(size)
+
+
+def load_numbers(text: str, **options) -> np.ndarray:
+    """``np.loadtxt`` as a 2-D float64 table; text without numbers is a table of 0 rows.
+
+    numpy warns about an empty input, which would reach the user's stderr as a
+    second line; the readers report an empty table themselves.
+    """
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "loadtxt: input contained no data", UserWarning)
+        return np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2, **options)
+
+
+def parsed_as(path: Path, name: str, values: np.ndarray, dtype, kind: str) -> np.ndarray:
+    """Numbers parsed from text as the type the header declares for them.
+
+    Floats may overflow to infinity (a coordinate that does; the point is then
+    dropped as non-finite). An integer property must hold whole numbers in its
+    type's range: numpy would silently wrap 300 into a uchar or turn NaN into
+    an arbitrary integer, so such a value is refused, naming the property.
+    """
+    dtype = np.dtype(dtype)
+    if dtype.kind == "f":
+        with np.errstate(over="ignore", invalid="ignore"):
+            return values.astype(dtype)
+    info = np.iinfo(dtype)
+    # 2**bits (or 2**(bits-1)) is exact as a float where info.max of a 64-bit type is not.
+    above = 2.0 ** (info.bits - (1 if dtype.kind == "i" else 0))
+    bad = ~np.isfinite(values) | (values < info.min) | (values >= above)
+    if bad.any():
+        position = tuple(np.argwhere(bad)[0])
+        raise ScanReadError(
+            path,
+            f"{kind} '{name}' is declared as {dtype} ({info.min}..{info.max}) but point "
+            f"{position[0] + 1:,} holds {float(values[position]):g}.",
+        )
+    return values.astype(dtype)
 
 
 def colours_to_uint8(values: np.ndarray) -> np.ndarray:

@@ -85,11 +85,54 @@ def _colour_maximum(header) -> float:
     return 255.0
 
 
-def _read_one(e57, index: int) -> RawScan:
+def _record_bits(header) -> int:
+    """Bits one point record of a scan occupies at least in the file.
+
+    libE57 packs every field of a record with exactly the bits its prototype
+    needs (32 or 64 for floats, the bits of ``maximum - minimum`` for
+    integers) and does not compress, so this bounds how many records a file
+    of a given size can hold.
+    """
+    from pye57 import libe57
+
+    prototype = libe57.StructureNode(header.points.prototype())
+    bits = 0
+    for child_index in range(prototype.childCount()):
+        child = prototype.get(child_index)
+        kind = child.type()
+        if kind == libe57.NodeType.E57_FLOAT:
+            single = libe57.FloatNode(child).precision() == libe57.FloatPrecision.E57_SINGLE
+            bits += 32 if single else 64
+        elif kind == libe57.NodeType.E57_INTEGER:
+            node = libe57.IntegerNode(child)
+            bits += max(int(node.maximum()) - int(node.minimum()), 0).bit_length()
+        elif kind == libe57.NodeType.E57_SCALED_INTEGER:
+            node = libe57.ScaledIntegerNode(child)
+            bits += max(int(node.maximum()) - int(node.minimum()), 0).bit_length()
+    # Records of constant fields only take no bits; one per record still bounds a damaged count.
+    return max(bits, 1)
+
+
+def _check_point_count(path: Path, header, index: int, file_bits: int) -> int:
+    """The scan's declared point count, refused when the file cannot hold that many records."""
+    count = int(header.point_count)
+    if count < 0:
+        raise ScanReadError(path, f"scan {index} declares a negative point count ({count}).")
+    bits = _record_bits(header)
+    if count * bits > file_bits:
+        raise ScanReadError(
+            path,
+            f"scan {index} declares {count:,} points of at least {bits} bits each, more than "
+            f"the file's {file_bits // 8:,} bytes can hold.",
+        )
+    return count
+
+
+def _read_one(e57, index: int, path: Path, file_bits: int) -> RawScan:
     from pye57 import libe57
 
     header = e57.get_header(index)
-    count = int(header.point_count)
+    count = _check_point_count(path, header, index, file_bits)
     present = [f for f in header.point_fields if f in _FIELD_TYPES]
     data = {name: np.empty(count, dtype=_FIELD_TYPES[name]) for name in present}
     buffers = libe57.VectorSourceDestBuffer()
@@ -146,6 +189,17 @@ def read_e57_raw(
     cancel: CancelFlag | None = None,
 ) -> list[RawScan]:
     """Every scan of an E57 file, pose applied and invalid points dropped."""
+    from pye57 import libe57
+
+    try:
+        return _read_scans(path, progress, cancel)
+    except libe57.E57Exception as exc:
+        # pye57 appends libE57's multi-line debug report (source lines) to the message.
+        summary = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ScanReadError(path, f"the E57 file is damaged or unsupported ({summary}).") from None
+
+
+def _read_scans(path: Path, progress, cancel) -> list[RawScan]:
     import pye57
 
     e57 = pye57.E57(str(path))
@@ -154,9 +208,10 @@ def read_e57_raw(
         if n_scans == 0:
             raise ScanReadError(path, "the E57 file contains no scans.")
         scans = []
+        file_bits = 8 * path.stat().st_size
         for index in range(n_scans):
             check_cancel(cancel)
-            scans.append(_read_one(e57, index))
+            scans.append(_read_one(e57, index, path, file_bits))
             report(progress, (index + 1) / n_scans, f"Reading scan {index + 1} of {n_scans}")
         return scans
     finally:

@@ -9,6 +9,8 @@ more than the packed records of one chunk besides the result.
 from __future__ import annotations
 
 import json
+import math
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +47,261 @@ def _laz_backend():
     return None
 
 
+#: Bytes of each point record format without extra bytes (ASPRS LAS 1.4 R15, tables 7-17).
+_BASE_RECORD_SIZES = {0: 20, 1: 28, 2: 26, 3: 34, 4: 57, 5: 63, 6: 30, 7: 36, 8: 38, 9: 59, 10: 67}
+#: Size of the public header block per minor version (1.0-1.2 share one layout).
+_HEADER_SIZES = {0: 227, 1: 227, 2: 227, 3: 235, 4: 375, 5: 393}
+_VLR_HEADER_SIZE = 54
+_EVLR_HEADER_SIZE = 60
+_LASZIP_USER_ID = b"laszip encoded"
+_LASZIP_RECORD_ID = 22204
+#: LASzip compressors that write a chunk table (pointwise-chunked, layered-chunked).
+_CHUNKED_COMPRESSORS = (2, 3)
+#: Compressed points may expand beyond both limits only when the data really is that large:
+#: real LAZ files compress 5-20 fold, the constant points of a synthetic file about 3000 fold.
+_MAX_PLAIN_LAZ_BYTES = 256 * 2**20
+_MAX_LAZ_EXPANSION = 1000
+
+
+def check_las_header(path: str | Path) -> int:
+    """Check a LAS/LAZ file's header against its size before any decoder reads it.
+
+    laspy loops over the declared VLR and EVLR counts and reads the declared
+    record lengths, and lazrs allocates the declared LAZ chunk table in one go
+    (a failed allocation aborts the process), so one flipped header byte could
+    cost minutes, gigabytes or the process. Every count, offset and length is
+    checked here against the file's size first, and the scale factors and
+    offsets must be finite (a NaN scale makes every coordinate NaN).
+
+    Parameters
+    ----------
+    path
+        The LAS or LAZ file.
+
+    Returns
+    -------
+    int
+        The number of point records the header declares.
+
+    Raises
+    ------
+    ScanReadError
+        Naming the header field that contradicts the file.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            size = handle.seek(0, 2)
+            return _check_header(path, handle, size)
+    except OSError as exc:
+        raise ScanReadError(path, f"the file cannot be read ({exc.strerror or exc}).") from None
+
+
+def _read_at(handle, offset: int, count: int) -> bytes:
+    handle.seek(offset)
+    return handle.read(count)
+
+
+def _check_header(path: Path, handle, size: int) -> int:
+    def refuse(problem: str, part: str = "LAS header"):
+        raise ScanReadError(path, f"the {part} is damaged: {problem}")
+
+    head = _read_at(handle, 0, 393)
+    if len(head) < 227 or not head.startswith(b"LASF"):
+        raise ScanReadError(path, f"the file is too short for a LAS header ({size} bytes).")
+    major, minor = head[24], head[25]
+    if major != 1 or minor not in _HEADER_SIZES:
+        refuse(f"version {major}.{minor} is not a LAS version (1.0-1.5).")
+    header_size, point_offset, n_vlrs = struct.unpack_from("<HII", head, 94)
+    format_byte, record_length, legacy_count = struct.unpack_from("<BHI", head, 104)
+    if header_size < _HEADER_SIZES[minor] or header_size > size:
+        refuse(
+            f"the header size is {header_size} bytes; LAS {major}.{minor} needs "
+            f"{_HEADER_SIZES[minor]} and the file has {size}."
+        )
+    if point_offset < header_size or point_offset > size:
+        refuse(
+            f"the offset to the point data ({point_offset}) lies outside the file "
+            f"({header_size}..{size} bytes)."
+        )
+    vlr_space = point_offset - header_size
+    if n_vlrs * _VLR_HEADER_SIZE > vlr_space:
+        refuse(
+            f"it declares {n_vlrs:,} variable-length records, but only {vlr_space:,} bytes lie "
+            "between the header and the point data."
+        )
+    laszip = _walk_vlrs(handle, header_size, point_offset, n_vlrs, refuse)
+    compressed = bool(format_byte & 0x80) and not format_byte & 0x40
+    point_format = format_byte & 0x3F
+    if point_format not in _BASE_RECORD_SIZES:
+        refuse(f"point data format {point_format} does not exist (0-10).")
+    if record_length < _BASE_RECORD_SIZES[point_format]:
+        refuse(
+            f"the point data record length is {record_length} bytes; format {point_format} "
+            f"needs at least {_BASE_RECORD_SIZES[point_format]}."
+        )
+    scales = struct.unpack_from("<3d", head, 131)
+    offsets = struct.unpack_from("<3d", head, 155)
+    for axis, scale, offset in zip("xyz", scales, offsets, strict=True):
+        if not math.isfinite(scale) or scale == 0.0:
+            refuse(f"the {axis} scale factor is {scale}; it must be a finite non-zero number.")
+        if not math.isfinite(offset):
+            refuse(f"the {axis} offset is {offset}; it must be a finite number.")
+    n_points = legacy_count
+    data_end = size
+    if minor >= 4:
+        first_evlr, n_evlrs, n_points = struct.unpack_from("<QIQ", head, 235)
+        if n_evlrs:
+            _walk_evlrs(handle, first_evlr, n_evlrs, point_offset, size, refuse)
+            data_end = first_evlr
+    if not compressed:
+        needed = n_points * record_length
+        if needed > data_end - point_offset:
+            raise ScanReadError(
+                path,
+                f"the file is truncated: {n_points:,} points of {record_length} bytes need "
+                f"{needed:,} bytes of point data, found {data_end - point_offset:,}.",
+            )
+        return n_points
+    if laszip is None:
+        refuse("the points are compressed (LAZ) but the LASzip record is missing.")
+    _check_chunk_table(handle, laszip, (point_offset, data_end, record_length), n_points, refuse)
+    return n_points
+
+
+def _walk_vlrs(handle, start: int, point_offset: int, n_vlrs: int, refuse) -> bytes | None:
+    """Follow the VLR chain to the point data; the LASzip record's data, if any."""
+    position = start
+    laszip = None
+    for index in range(n_vlrs):
+        raw = _read_at(handle, position, _VLR_HEADER_SIZE)
+        if len(raw) < _VLR_HEADER_SIZE:
+            refuse(f"variable-length record {index + 1} of {n_vlrs} is cut off.")
+        user_id = raw[2:18].rstrip(b"\0")
+        record_id, length = struct.unpack_from("<HH", raw, 18)
+        body = position + _VLR_HEADER_SIZE
+        if body + length > point_offset:
+            refuse(
+                f"variable-length record {index + 1} of {n_vlrs} ({length} bytes at {body}) "
+                f"runs past the start of the point data ({point_offset})."
+            )
+        if user_id == _LASZIP_USER_ID and record_id == _LASZIP_RECORD_ID:
+            laszip = _read_at(handle, body, length)
+        position = body + length
+    return laszip
+
+
+def _walk_evlrs(handle, first: int, count: int, point_offset: int, size: int, refuse) -> None:
+    if first < point_offset or first > size:
+        refuse(
+            f"the first extended VLR starts at {first:,}, outside the file after the point "
+            f"data ({point_offset:,}..{size:,})."
+        )
+    if count * _EVLR_HEADER_SIZE > size - first:
+        refuse(
+            f"it declares {count:,} extended VLRs, but only {size - first:,} bytes follow the "
+            "first one's start."
+        )
+    position = first
+    for index in range(count):
+        raw = _read_at(handle, position, _EVLR_HEADER_SIZE)
+        if len(raw) < _EVLR_HEADER_SIZE:
+            refuse(f"extended VLR {index + 1} of {count} is cut off.")
+        (length,) = struct.unpack_from("<Q", raw, 20)
+        position += _EVLR_HEADER_SIZE + length
+        if position > size:
+            refuse(
+                f"extended VLR {index + 1} of {count} declares {length:,} bytes, past the end "
+                f"of the file ({size:,} bytes)."
+            )
+
+
+def _check_chunk_table(
+    handle, laszip: bytes, layout: tuple[int, int, int], n_points: int, refuse
+) -> None:
+    """LASzip's record and chunk table must fit the file before lazrs allocates the table.
+
+    ``layout`` is (offset to the point data, end of the point data, record length).
+    """
+    point_offset, data_end, record_length = layout
+    if len(laszip) < 34:
+        refuse(f"the LASzip record has {len(laszip)} bytes, fewer than its 34-byte layout.")
+    compressor = struct.unpack_from("<H", laszip, 0)[0]
+    n_items = struct.unpack_from("<H", laszip, 32)[0]
+    if 34 + 6 * n_items > len(laszip):
+        refuse(f"the LASzip record lists {n_items} items but holds only {len(laszip)} bytes.")
+    # Each item is (type, size, version); together they make up one point record. lazrs
+    # divides by their total, so a record of no items would make it panic.
+    item_bytes = sum(struct.unpack_from("<H", laszip, 36 + 6 * i)[0] for i in range(n_items))
+    if item_bytes != record_length:
+        refuse(
+            f"the LASzip record describes points of {item_bytes} bytes ({n_items} items), "
+            f"the header's record length is {record_length}."
+        )
+    if compressor not in _CHUNKED_COMPRESSORS:
+        return
+    table = "LAZ chunk table"
+    raw = _read_at(handle, point_offset, 8)
+    if len(raw) < 8:
+        refuse("the point data has no chunk-table offset.", table)
+    (table_offset,) = struct.unpack("<q", raw)
+    if table_offset == -1:
+        # A writer that could not seek back leaves -1 and puts the offset in the last 8 bytes.
+        raw = _read_at(handle, data_end - 8, 8)
+        table_offset = struct.unpack("<q", raw)[0] if len(raw) == 8 else -1
+    if not point_offset + 8 <= table_offset <= data_end - 8:
+        refuse(
+            f"its offset {table_offset:,} lies outside the point data "
+            f"({point_offset + 8:,}..{data_end - 8:,}).",
+            table,
+        )
+    _version, n_chunks = struct.unpack("<II", _read_at(handle, table_offset, 8))
+    packed = table_offset - point_offset - 8
+    # Every chunk holds at least one compressed byte, so the data bounds the chunk count
+    # (lazrs allocates the whole table at once, and a failed allocation aborts the process).
+    if n_chunks > packed:
+        refuse(f"it declares {n_chunks:,} chunks in {packed:,} bytes of compressed points.", table)
+    if n_points and not n_chunks:
+        refuse(f"it declares {n_points:,} points but the LAZ chunk table is empty.")
+    chunks = _read_chunk_table(handle, laszip, point_offset, refuse)
+    limit = max(_MAX_PLAIN_LAZ_BYTES, _MAX_LAZ_EXPANSION * packed)
+    if sum(size for _, size in chunks) > packed:
+        refuse(f"its chunks add up to more than the {packed:,} bytes of compressed points.", table)
+    largest = max((count for count, _ in chunks), default=0)
+    if largest * record_length > limit:
+        # lazrs decodes a whole chunk into one buffer sized from the declared point count.
+        refuse(
+            f"a chunk declares {largest:,} points ({largest * record_length:,} bytes once "
+            f"decompressed) from {packed:,} compressed bytes, beyond the "
+            f"{_MAX_LAZ_EXPANSION}-fold compression LAZ achieves.",
+            table,
+        )
+    if n_points > sum(count for count, _ in chunks):
+        refuse(
+            f"it declares {n_points:,} points, more than its {len(chunks):,} LAZ chunks hold "
+            f"({sum(count for count, _ in chunks):,})."
+        )
+    if n_points * record_length > limit:
+        refuse(
+            f"it declares {n_points:,} points ({n_points * record_length:,} bytes once "
+            f"decompressed) in {packed:,} compressed bytes, beyond the "
+            f"{_MAX_LAZ_EXPANSION}-fold compression LAZ achieves."
+        )
+
+
+def _read_chunk_table(handle, laszip: bytes, point_offset: int, refuse) -> list[tuple[int, int]]:
+    """(points, bytes) per LAZ chunk, read by lazrs once its size is known to be sane."""
+    import lazrs
+
+    try:
+        vlr = lazrs.LazVlr(laszip)
+        handle.seek(point_offset)
+        return [(int(count), int(size)) for count, size in lazrs.read_chunk_table(handle, vlr)]
+    except (lazrs.LazrsError, ValueError, OSError) as exc:
+        refuse(f"it cannot be decoded ({exc}).", "LAZ chunk table")
+        raise  # unreachable: refuse raises
+
+
 def read_las(
     path: Path,
     current_shift: np.ndarray | None,
@@ -52,6 +309,20 @@ def read_las(
     cancel: CancelFlag | None = None,
 ) -> RawScan:
     """Read every point of a LAS/LAZ file into local coordinates plus fields."""
+    check_las_header(path)
+    try:
+        return _read_las(path, current_shift, progress, cancel)
+    except BaseException as exc:
+        # lazrs turns a Rust panic into pyo3's PanicException, a BaseException that would
+        # pass every `except Exception`; damaged data the header check cannot see ends here.
+        if type(exc).__name__ != "PanicException":
+            raise
+        raise ScanReadError(
+            path, f"the LAZ decoder failed on damaged point data ({exc})."
+        ) from None
+
+
+def _read_las(path: Path, current_shift, progress, cancel) -> RawScan:
     import laspy
 
     with laspy.open(path, laz_backend=_laz_backend()) as reader:
@@ -59,14 +330,6 @@ def read_las(
         n_points = int(header.point_count)
         if n_points == 0:
             raise ScanReadError(path, "the file contains no points.")
-        if not header.are_points_compressed:
-            needed = header.offset_to_point_data + n_points * header.point_format.size
-            size = path.stat().st_size
-            if size < needed:
-                raise ScanReadError(
-                    path,
-                    f"the file is truncated: {n_points} points need {needed} bytes, found {size}.",
-                )
         scales = np.asarray(header.scales, dtype=np.float64)
         offsets = np.asarray(header.offsets, dtype=np.float64)
         # Bounds from the header (checked against the points below); NaN in a bad header -> 0.

@@ -12,7 +12,6 @@ points are dropped by the dispatcher.
 
 from __future__ import annotations
 
-import io
 import struct
 from pathlib import Path
 
@@ -20,11 +19,15 @@ import numpy as np
 
 from processing.cloud import INTENSITY, RGB
 from processing.errors import ScanReadError
-from processing.io._common import RawScan, group_columns
+from processing.io._common import RawScan, group_columns, load_numbers, parsed_as
 from processing.io.lzf import LzfError, lzf_decompress
 
 _TYPES = {("F", 4): "f4", ("F", 8): "f8", ("I", 1): "i1", ("I", 2): "i2", ("I", 4): "i4",
           ("I", 8): "i8", ("U", 1): "u1", ("U", 2): "u2", ("U", 4): "u4", ("U", 8): "u8"}  # fmt: skip
+
+
+#: The most an LZF stream can expand: a 3-byte back-reference yields at most 264 bytes.
+_LZF_MAX_EXPANSION = 88
 
 
 def _parse_header(path: Path, data: bytes) -> tuple[dict[str, list[str]], int]:
@@ -46,6 +49,18 @@ def _parse_header(path: Path, data: bytes) -> tuple[dict[str, list[str]], int]:
     raise ScanReadError(path, "not a PCD file (no DATA line in the header).")
 
 
+def _header_int(path: Path, key: str, value: str) -> int:
+    try:
+        number = int(value)
+    except ValueError:
+        raise ScanReadError(
+            path, f"the PCD header's {key} '{value}' is not a whole number."
+        ) from None
+    if number < 0:
+        raise ScanReadError(path, f"the PCD header's {key} is negative ({number}).")
+    return number
+
+
 def _layout(path: Path, header: dict[str, list[str]]) -> tuple[list[tuple[str, str, int]], int]:
     names = header.get("FIELDS")
     if not names:
@@ -57,16 +72,25 @@ def _layout(path: Path, header: dict[str, list[str]]) -> tuple[list[tuple[str, s
         raise ScanReadError(path, "the PCD header's FIELDS, SIZE, TYPE and COUNT disagree.")
     layout = []
     for name, size, kind, count in zip(names, sizes, types, counts, strict=True):
-        code = _TYPES.get((kind.upper(), int(size)))
+        code = _TYPES.get((kind.upper(), _header_int(path, "SIZE", size)))
         if code is None:
             raise ScanReadError(path, f"unsupported PCD field type {kind}{size} for '{name}'.")
-        layout.append((name, code, int(count)))
-    try:
-        n_points = int(header["POINTS"][0])
-    except (KeyError, IndexError, ValueError):
-        width = int(header.get("WIDTH", ["0"])[0])
-        height = int(header.get("HEIGHT", ["1"])[0])
-        n_points = width * height
+        repeats = _header_int(path, "COUNT", count)
+        if repeats == 0:
+            raise ScanReadError(path, f"the PCD header's COUNT of '{name}' is 0.")
+        layout.append((name, code, repeats))
+    width = _header_int(path, "WIDTH", (header.get("WIDTH") or ["0"])[0])
+    height = _header_int(path, "HEIGHT", (header.get("HEIGHT") or ["1"])[0])
+    if not header.get("POINTS"):
+        return layout, width * height
+    n_points = _header_int(path, "POINTS", header["POINTS"][0])
+    if "WIDTH" in header and n_points != width * height:
+        # PCL refuses these too: which of the two counts is right cannot be known.
+        raise ScanReadError(
+            path,
+            f"the PCD header declares POINTS {n_points:,} but WIDTH x HEIGHT is "
+            f"{width:,} x {height:,} = {width * height:,}.",
+        )
     return layout, n_points
 
 
@@ -84,7 +108,7 @@ def _read_body(path: Path, data: memoryview, kind: str, layout, n_points: int) -
     if kind == "ascii":
         width = sum(count for _, _, count in layout)
         try:
-            values = np.loadtxt(io.StringIO(bytes(data).decode("ascii")), dtype=np.float64, ndmin=2)
+            values = load_numbers(bytes(data).decode("ascii"))
         except (ValueError, UnicodeDecodeError) as exc:
             raise ScanReadError(path, f"the ASCII point data is not numeric ({exc}).") from None
         if values.size == 0:
@@ -101,9 +125,8 @@ def _read_body(path: Path, data: memoryview, kind: str, layout, n_points: int) -
         column = 0
         for (name, code, count), key in zip(layout, dtype.names, strict=True):
             block = values[:, column : column + count]
-            if name in ("rgb", "rgba") and code in ("f4", "u4"):
-                # ASCII rgb is the packed value, written as a float or an integer.
-                block = block.astype(np.uint32 if code == "u4" else np.float32)
+            # ASCII rgb is the packed value, written as a float or an integer.
+            block = parsed_as(path, name, block, code, "field")
             table[key] = block[:, 0] if count == 1 else block
             column += count
         return table[:n_points]
@@ -124,6 +147,14 @@ def _read_body(path: Path, data: memoryview, kind: str, layout, n_points: int) -
                 path,
                 f"the file is truncated: {compressed} compressed bytes declared, "
                 f"{len(data) - 8} found.",
+            )
+        if raw_size > _LZF_MAX_EXPANSION * compressed:
+            # Checked before the output buffer is allocated: a damaged size cannot cost gigabytes.
+            raise ScanReadError(
+                path,
+                f"the header of the compressed data is damaged: {compressed:,} compressed bytes "
+                f"cannot expand to the declared {raw_size:,} (LZF expands at most "
+                f"{_LZF_MAX_EXPANSION}-fold).",
             )
         if raw_size != n_points * dtype.itemsize:
             raise ScanReadError(

@@ -10,7 +10,6 @@ after the vertices, which is where every writer puts faces.
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +17,13 @@ import numpy as np
 
 from processing.cloud import PointCloud
 from processing.errors import ScanReadError
-from processing.io._common import RawScan, columns_for_export, group_columns
+from processing.io._common import (
+    RawScan,
+    columns_for_export,
+    group_columns,
+    load_numbers,
+    parsed_as,
+)
 
 _PLY_TYPES = {
     "char": "i1",
@@ -65,9 +70,14 @@ def _parse_header(path: Path, data: bytes) -> tuple[str, list[_Element], int]:
             fmt = words[1]
         elif words[0] == "element" and len(words) == 3:
             try:
-                elements.append(_Element(words[1], int(words[2]), []))
+                count = int(words[2])
             except ValueError:
                 raise ScanReadError(path, f"bad PLY element line '{raw_line}'.") from None
+            if count < 0:
+                raise ScanReadError(
+                    path, f"the PLY element '{words[1]}' has a negative count ({count})."
+                )
+            elements.append(_Element(words[1], count, []))
         elif words[0] == "property" and elements:
             if len(words) == 5 and words[1] == "list":
                 elements[-1].properties.append((words[4], "list"))
@@ -135,9 +145,7 @@ def _ascii_vertices(path: Path, before: list[_Element], vertex: _Element, body: 
             f"{max(lines, 0):,} lines found.",
         )
     try:
-        values = np.loadtxt(
-            io.StringIO(text[start:stop].decode("ascii")), dtype=np.float64, ndmin=2
-        )
+        values = load_numbers(text[start:stop].decode("ascii"))
     except (ValueError, UnicodeDecodeError) as exc:
         raise ScanReadError(path, f"the ASCII vertex data is not numeric ({exc}).") from None
     if values.size == 0:
@@ -150,7 +158,10 @@ def _ascii_vertices(path: Path, before: list[_Element], vertex: _Element, body: 
         raise ScanReadError(
             path, f"vertex lines have {values.shape[1]} values, the header declares {width}."
         )
-    return {name: values[:, i].astype(kind) for i, (name, kind) in enumerate(vertex.properties)}
+    return {
+        name: parsed_as(path, name, values[:, i], kind, "vertex property")
+        for i, (name, kind) in enumerate(vertex.properties)
+    }
 
 
 def read_ply(path: Path) -> RawScan:

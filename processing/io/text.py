@@ -16,7 +16,6 @@ the columns are read by count, the conventions of common scanners' exports:
 
 from __future__ import annotations
 
-import io
 import re
 from pathlib import Path
 
@@ -30,6 +29,7 @@ from processing.io._common import (
     columns_for_export,
     group_columns,
     is_integral,
+    load_numbers,
     narrow_integral,
 )
 
@@ -86,6 +86,60 @@ def _headerless_fields(values: np.ndarray) -> dict[str, np.ndarray]:
     return {f"field_{i}": narrow_integral(values[:, i]) for i in range(3, width)}
 
 
+#: Lines before the last one whose layout tells whether the last one is complete.
+_LAYOUT_SAMPLE = 50
+
+
+def _fraction_length(token: str) -> int | None:
+    """Characters after the decimal separator ("12.340" -> 3, "1.5e+02" -> 5), None without one."""
+    match = re.match(r"^[+-]?\d*[.,](.*)$", token)
+    return None if match is None else len(match.group(1))
+
+
+def _check_last_line(
+    path: Path, text: str, lines: list[str], first_data: int, delimiter: str | None
+) -> None:
+    """Refuse a file cut off in its last line.
+
+    A last line without a newline is complete when it has as many values as
+    the lines before it and, where those lines print the last column with a
+    fixed number of decimals (as every exporter does), as many decimals too.
+    """
+    if text.endswith(("\n", "\r")):
+        return
+    data = [
+        number
+        for number in range(len(lines) - 1, first_data - 1, -1)
+        if lines[number].strip() and not lines[number].strip().startswith(_COMMENTS)
+    ][: _LAYOUT_SAMPLE + 1]
+    if len(data) < 2:
+        return
+    last, before = data[0], data[1:]
+    last_tokens = _split(lines[last].strip(), delimiter)
+    previous = [_split(lines[number].strip(), delimiter) for number in before]
+    width = len(previous[0])
+    if len(last_tokens) < width:
+        raise ScanReadError(
+            path,
+            f"the file ends in the middle of line {last + 1}: it has {len(last_tokens)} "
+            f"values, the lines before it have {width}; the file looks cut off.",
+        )
+    if len(last_tokens) != width or any(len(tokens) != width for tokens in previous):
+        return
+    lengths = {_fraction_length(tokens[-1]) for tokens in previous}
+    if len(lengths) != 1 or None in lengths:
+        return  # no fixed number of decimals to compare with
+    (expected,) = lengths
+    found = _fraction_length(last_tokens[-1])
+    if found is None or found < expected:
+        raise ScanReadError(
+            path,
+            f"the file ends in the middle of line {last + 1}: its last value "
+            f"'{last_tokens[-1]}' is shorter than that column's values on the lines before "
+            f"(such as '{previous[0][-1]}'); the file looks cut off.",
+        )
+
+
 def read_text(path: Path) -> RawScan:
     """Read a delimited text point cloud (see the module docstring for the layouts)."""
     raw = path.read_bytes()
@@ -123,18 +177,13 @@ def read_text(path: Path) -> RawScan:
         break
     if first_data is None:
         raise ScanReadError(path, "the file contains no points.")
+    _check_last_line(path, text, lines, first_data, delimiter)
     body_text = "\n".join(lines[first_data:])
     decimal_comma = delimiter == ";" and "," in lines[first_data]
     if decimal_comma:
         body_text = body_text.replace(",", ".")
     try:
-        values = np.loadtxt(
-            io.StringIO(body_text),
-            dtype=np.float64,
-            delimiter=delimiter,
-            comments=_COMMENTS,
-            ndmin=2,
-        )
+        values = load_numbers(body_text, delimiter=delimiter, comments=_COMMENTS)
     except ValueError as exc:
         raise ScanReadError(path, f"the text is not a table of numbers ({exc}).") from None
     if values.size == 0:

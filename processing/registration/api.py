@@ -365,9 +365,11 @@ def check_transform(transform, what: str = "Transform") -> np.ndarray:
 
 def read_transform(path: str | Path) -> np.ndarray:
     """A 4x4 transform from a text file (4 rows of 4 numbers; '#' comments allowed)."""
+    from processing.atomic import register_input
     from processing.errors import ScanReadError
 
     target = Path(path)
+    register_input(target)  # e.g. --matrix must not replace the --init file
     try:
         matrix = np.loadtxt(target, comments="#", dtype=np.float64, ndmin=2)
     except OSError as error:
@@ -478,6 +480,15 @@ def suggest_scale(
 def _voxel_down(points: np.ndarray, voxel: float) -> np.ndarray:
     import open3d as o3d
 
+    # Open3D indexes voxels with 32-bit integers per axis and fails on a finer grid.
+    extent = points.max(axis=0) - points.min(axis=0) if len(points) else np.zeros(3)
+    cells = extent / voxel
+    if not np.all(cells < 2**31 - 1):
+        raise InvalidParameterError(
+            f"The registration scale is too small for clouds {float(np.max(extent)):g} across: "
+            f"its {voxel:g} voxel grid would have {float(np.max(cells)):.3g} cells along one "
+            f"axis (at most {2**31 - 2:,}); choose a larger scale."
+        )
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     return np.asarray(cloud.voxel_down_sample(voxel).points)
 

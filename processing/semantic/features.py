@@ -190,6 +190,15 @@ def voxelise(
         inverse = np.arange(len(points))
         kept = None if labels is None else np.asarray(labels, dtype=np.int64)
         return VoxelCloud(points.copy(), channels, kept, inverse)
+    extent = points.max(axis=0) - points.min(axis=0)
+    with np.errstate(over="ignore"):
+        cells = float(np.prod(np.floor(extent / voxel_size) + 1))
+    # Voxel keys are int64: a grid beyond that would wrap and merge far-apart points.
+    if not cells < 2.0**62:
+        raise InvalidParameterError(
+            f"A voxel of {voxel_size:g} m on a cloud {float(extent.max()):g} m across would "
+            f"make {cells:.3g} grid cells; choose a larger voxel."
+        )
     keys = np.floor((points - points.min(axis=0)) / voxel_size).astype(np.int64)
     span = keys.max(axis=0) + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]

@@ -21,6 +21,8 @@ Examples
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -37,7 +39,12 @@ from processing.progress import (
     make_rng,
     report,
 )
-from processing.semantic.checkpoint import SemanticModel, resolve_model
+from processing.semantic.checkpoint import (
+    MAX_CROP_POINTS,
+    MAX_VOXEL,
+    SemanticModel,
+    resolve_model,
+)
 from processing.semantic.classes import ClassTable
 from processing.semantic.features import crop_features, voxelise
 
@@ -60,7 +67,7 @@ class InferenceParams:
     voxel_size
         None: the model card's voxel grid; 0: every point goes to the network.
     threads
-        torch CPU threads (the target laptop has 2 cores).
+        torch CPU threads (the target laptop has 2 cores); capped at the machine's cores.
     device
         torch device for the network.
     """
@@ -72,14 +79,35 @@ class InferenceParams:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        if self.crop_points is not None and self.crop_points < 16:
-            raise InvalidParameterError(f"Crops need at least 16 points, got {self.crop_points}.")
+        if self.crop_points is not None and not 16 <= self.crop_points <= MAX_CROP_POINTS:
+            raise InvalidParameterError(
+                f"Crops need 16 to {MAX_CROP_POINTS:,} points, got {self.crop_points}."
+            )
         if not 0 < self.min_coverage <= 1:
             raise InvalidParameterError(f"min_coverage must be in (0, 1], got {self.min_coverage}.")
-        if self.voxel_size is not None and self.voxel_size < 0:
-            raise InvalidParameterError(f"Voxel size must be >= 0, got {self.voxel_size}.")
-        if self.threads < 1:
-            raise InvalidParameterError(f"threads must be >= 1, got {self.threads}.")
+        if self.voxel_size is not None and not (
+            math.isfinite(self.voxel_size) and 0 <= self.voxel_size <= MAX_VOXEL
+        ):
+            raise InvalidParameterError(
+                f"Voxel size must be between 0 and {MAX_VOXEL:g} m, got {self.voxel_size}."
+            )
+        object.__setattr__(self, "threads", checked_threads(self.threads))
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its CPU affinity where the system reports one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def checked_threads(threads: int) -> int:
+    """``threads`` (>= 1) capped at the machine's cores: more threads only compete for them
+    (and tens of thousands make torch's thread pool fail)."""
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise InvalidParameterError(f"threads must be a whole number >= 1, got {threads!r}.")
+    return min(threads, available_cores())
 
 
 @dataclass(frozen=True, eq=False)

@@ -36,6 +36,8 @@ from processing.metrics import compare_labels
 from processing.progress import CancelFlag, ProgressCallback, check_cancel, report
 from processing.semantic.checkpoint import (
     ARCHITECTURES,
+    MAX_CROP_POINTS,
+    MAX_VOXEL,
     ModelCard,
     SemanticModel,
     build_network,
@@ -43,6 +45,7 @@ from processing.semantic.checkpoint import (
 )
 from processing.semantic.classes import ClassTable
 from processing.semantic.features import FeatureSpec, VoxelCloud, crop_features, voxelise
+from processing.semantic.inference import checked_threads
 from processing.semantic.labels import read_labels
 
 #: RandLA-Net's published schedule (Hu et al. 2020): Adam at 0.01, x0.95 per epoch.
@@ -50,6 +53,10 @@ from processing.semantic.labels import read_labels
 DEFAULT_LEARNING_RATE = {"randlanet": 0.01, "pointnet2": 0.001}
 #: PAPERS.md §5: PointNet++ batch 16; PAPERS.md §3: RandLA-Net batch 8.
 DEFAULT_BATCH = {"randlanet": 8, "pointnet2": 16}
+#: Bounds that catch a mistyped number before it runs for years or fills the memory.
+MAX_EPOCHS = 100_000
+MAX_BATCH = 1024
+MAX_CROPS = 1_000_000
 
 
 @dataclass(frozen=True)
@@ -122,28 +129,51 @@ class TrainParams:
             raise InvalidParameterError(
                 f"Unknown model '{self.architecture}'; choose one of {', '.join(ARCHITECTURES)}."
             )
-        if self.epochs < 1:
-            raise InvalidParameterError(f"epochs must be >= 1, got {self.epochs}.")
-        if self.batch_size is not None and self.batch_size < 1:
-            raise InvalidParameterError(f"batch must be >= 1, got {self.batch_size}.")
-        if self.learning_rate is not None and not self.learning_rate > 0:
-            raise InvalidParameterError(f"learning rate must be > 0, got {self.learning_rate}.")
+        for name in ("epochs", "batch_size", "crop_points", "crops_per_epoch", "first_epoch"):
+            value = getattr(self, name)
+            if value is not None and (
+                isinstance(value, bool) or not isinstance(value, int | np.integer)
+            ):
+                raise InvalidParameterError(f"{name} must be a whole number, got {value!r}.")
+        if not 1 <= self.epochs <= MAX_EPOCHS:
+            raise InvalidParameterError(f"epochs must be 1 to {MAX_EPOCHS:,}, got {self.epochs}.")
+        if self.batch_size is not None and not 1 <= self.batch_size <= MAX_BATCH:
+            raise InvalidParameterError(f"batch must be 1 to {MAX_BATCH}, got {self.batch_size}.")
+        if self.learning_rate is not None and not 0 < self.learning_rate < math.inf:
+            raise InvalidParameterError(
+                f"learning rate must be a finite number > 0, got {self.learning_rate}."
+            )
         if not 0 < self.lr_decay <= 1:
             raise InvalidParameterError(f"lr_decay must be in (0, 1], got {self.lr_decay}.")
-        if self.crop_points < 64:
-            raise InvalidParameterError(f"crops need >= 64 points, got {self.crop_points}.")
-        if self.crops_per_epoch is not None and self.crops_per_epoch < 1:
-            raise InvalidParameterError("crops_per_epoch must be >= 1.")
-        if self.voxel_size < 0:
-            raise InvalidParameterError(f"voxel size must be >= 0, got {self.voxel_size}.")
+        if not 64 <= self.crop_points <= MAX_CROP_POINTS:
+            raise InvalidParameterError(
+                f"crops need 64 to {MAX_CROP_POINTS:,} points, got {self.crop_points}."
+            )
+        if self.crops_per_epoch is not None and not 1 <= self.crops_per_epoch <= MAX_CROPS:
+            raise InvalidParameterError(
+                f"crops_per_epoch must be 1 to {MAX_CROPS:,}, got {self.crops_per_epoch}."
+            )
+        if not 0 <= self.voxel_size <= MAX_VOXEL:
+            raise InvalidParameterError(
+                f"voxel size must be between 0 and {MAX_VOXEL:g} m, got {self.voxel_size}."
+            )
         if not 0 <= self.validation_fraction < 1:
             raise InvalidParameterError(
                 f"validation_fraction must be in [0, 1), got {self.validation_fraction}."
             )
-        if self.threads < 1:
-            raise InvalidParameterError(f"threads must be >= 1, got {self.threads}.")
-        if self.first_epoch < 1:
-            raise InvalidParameterError(f"first_epoch must be >= 1, got {self.first_epoch}.")
+        object.__setattr__(self, "threads", checked_threads(self.threads))
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int)
+            or not 0 <= self.seed < 2**62
+        ):
+            raise InvalidParameterError(
+                f"seed must be a whole number from 0 to 2**62, got {self.seed!r}."
+            )
+        if not 1 <= self.first_epoch <= MAX_EPOCHS:
+            raise InvalidParameterError(
+                f"first_epoch must be 1 to {MAX_EPOCHS:,}, got {self.first_epoch}."
+            )
         if self.features is not None:
             FeatureSpec(("xyz", *[f for f in self.features if f != "xyz"]))
 

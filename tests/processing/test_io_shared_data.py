@@ -28,6 +28,9 @@ MANIFEST_COUNTS = {
     "pdal/1.2-with-color.las": 1_065,
     "pdal/las_with_several_extra_byte_bloc.laz": 697_721,
     "ahn-amsterdam/ahn_2386_9702.laz": 43_536,
+    "ahn3-delft/ahn3_cropped_1.laz": 640_510,
+    "ign-lidarhd/test_data_77060_627755_LA93_IGN69.laz": 83_518,
+    "usgs-nebraska/file_with_both_wkt_and_geotiff_vlrs.las": 25_408,
     "e57-pye57/pumpAVisualReferenceImage.e57": 155_201,
 }
 
