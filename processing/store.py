@@ -65,6 +65,8 @@ STORE_VERSION = 1
 POINT_ID = "point_id"
 #: Rows per Zarr chunk inside a tile: ~6 MB of coordinates, a cheap partial rewrite on append.
 _ROWS_PER_CHUNK = 262_144
+#: Arrays of a tile written with every chunk (coordinates, point ids): none may be missing.
+_NEVER_FILL = ("points", POINT_ID)
 #: A store attribute: ``rgb`` holds raw 16-bit LAS colours, divided by 257 on read.
 _RGB16 = "rgb_16bit"
 
@@ -144,10 +146,12 @@ def _zarr():
 
 
 def _compressors():
-    from zarr.codecs import BloscCodec
+    from zarr.codecs import BloscCodec, Crc32cCodec
 
-    # lz4 + byte shuffle: several hundred MB/s, so storage never limits a worker.
-    return (BloscCodec(cname="lz4", clevel=3, shuffle="shuffle"),)
+    # lz4 + byte shuffle: several hundred MB/s, so storage never limits a worker. Blosc
+    # has no checksum of its own: a flipped bit would decode to other coordinates without
+    # a word, so every chunk carries a CRC-32C that reading verifies.
+    return (BloscCodec(cname="lz4", clevel=3, shuffle="shuffle"), Crc32cCodec())
 
 
 #: Largest root index read (bytes): a few hundred bytes per tile, so millions of tiles.
@@ -488,6 +492,18 @@ class TileStore:
             raise damaged(f"its array '{name}' has chunks {chunks}")
         if dtype.kind not in kinds:
             raise damaged(f"its array '{name}' holds {dtype}")
+        if name in _NEVER_FILL and count:
+            # Zarr reads a missing chunk as the fill value. These arrays are written with
+            # every chunk, so a missing chunk of theirs is a lost file, not zeros.
+            try:
+                complete = array.nchunks_initialized == array.nchunks
+            except Exception as exc:  # noqa: BLE001 - the store's listing failed
+                raise damaged(f"the chunks of its array '{name}' cannot be listed ({exc})") from exc
+            if not complete:
+                raise damaged(
+                    f"its array '{name}' has {array.nchunks - array.nchunks_initialized} of "
+                    f"{array.nchunks} chunks missing"
+                )
         try:
             return np.asarray(array[:])
         except Exception as exc:  # noqa: BLE001 - codec errors of a damaged chunk
@@ -633,9 +649,12 @@ def _write_tile_arrays(
     for name, data in columns.items():
         sample = data(0, min(count, 1)) if callable(data) else data
         tail = tuple(sample.shape[1:])
+        # Every chunk of the arrays that are never all fill is written, even one that is:
+        # a missing chunk of theirs then always means a lost file (see _column).
+        config = {"write_empty_chunks": True} if name in _NEVER_FILL else None
         array = group.create_array(
             name, shape=(count, *tail), chunks=(min(_ROWS_PER_CHUNK, max(count, 1)), *tail),
-            dtype=sample.dtype, compressors=compressors,
+            dtype=sample.dtype, compressors=compressors, config=config,
         )  # fmt: skip
         if not count:
             continue

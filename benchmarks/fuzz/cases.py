@@ -1100,8 +1100,21 @@ def _store_mutations() -> list[tuple[str, Callable[[Path, random.Random], str | 
     def tiles(folder: Path) -> list[Path]:
         return sorted(p for p in (folder / "tiles").iterdir() if p.is_dir())
 
-    def chunk_files(folder: Path) -> list[Path]:
-        return sorted(p for p in folder.rglob("*") if p.is_file() and p.parent.name == "c")
+    def read_arrays(folder: Path) -> set[str]:
+        """The arrays a run reads: coordinates, point ids and the fields the index lists."""
+        attrs = json.loads((folder / "zarr.json").read_text(encoding="utf-8"))["attributes"]
+        return {"points", "point_id", *attrs.get("fields", {})}
+
+    def array_of(chunk: Path, folder: Path) -> str:
+        parts = chunk.relative_to(folder).parts  # tiles/TILE/ARRAY/c/...
+        return parts[2]
+
+    def chunk_files(folder: Path, arrays: set[str] | None = None) -> list[Path]:
+        chunks = sorted(
+            p for p in folder.rglob("*")
+            if p.is_file() and "c" in p.relative_to(folder).parts[3:4]
+        )  # fmt: skip
+        return [c for c in chunks if arrays is None or array_of(c, folder) in arrays]
 
     def delete_tile(folder: Path, r) -> str:
         tile = r.choice(tiles(folder))
@@ -1109,13 +1122,16 @@ def _store_mutations() -> list[tuple[str, Callable[[Path, random.Random], str | 
         return f"tile {tile.name} deleted"
 
     def delete_chunk(folder: Path, r) -> str:
-        chunk = r.choice(chunk_files(folder))
+        # Zarr reads a missing chunk of a field as zeros (it may legitimately be absent);
+        # coordinates and point ids are written whole, so a lost chunk of theirs is refused.
+        chunk = r.choice(chunk_files(folder, {"points", "point_id"}))
         chunk.unlink()
         return f"{chunk.relative_to(folder)} deleted"
 
     def chunk_edit(edit):
         def apply(folder: Path, r) -> str:
-            chunk = r.choice(chunk_files(folder))
+            # Every chunk carries a CRC-32C: any change to one that a run reads is refused.
+            chunk = r.choice(chunk_files(folder, read_arrays(folder)))
             data, detail = edit(chunk.read_bytes(), r)
             chunk.write_bytes(data)
             return f"{chunk.relative_to(folder)} {detail}"
@@ -1123,7 +1139,8 @@ def _store_mutations() -> list[tuple[str, Callable[[Path, random.Random], str | 
         return apply
 
     def delete_array_meta(folder: Path, r) -> str:
-        metas = sorted(folder.glob("tiles/*/*/zarr.json"))
+        used = read_arrays(folder)  # an array no run reads may go unnoticed
+        metas = sorted(m for m in folder.glob("tiles/*/*/zarr.json") if m.parent.name in used)
         meta = r.choice(metas)
         meta.unlink()
         return f"{meta.relative_to(folder)} deleted"
@@ -1169,7 +1186,7 @@ def _store_mutations() -> list[tuple[str, Callable[[Path, random.Random], str | 
         ("a tile deleted", delete_tile, True),
         ("a chunk deleted", delete_chunk, True),
         ("a chunk truncated", chunk_edit(lambda d, r: mut.truncate(d, r)), True),
-        ("a chunk bit-flipped", chunk_edit(lambda d, r: mut.flip_bits(d, r, 4)), False),
+        ("a chunk bit-flipped", chunk_edit(lambda d, r: mut.flip_bits(d, r, 4)), True),
         ("an array's metadata deleted", delete_array_meta, True),
         ("index without shift", drop("shift"), True),
         ("index without tiles", drop("tiles"), True),

@@ -16,6 +16,7 @@ import pytest
 from app.cli import main as cli_main
 from processing.io import read_scan
 from tests.app.cli_helpers import assert_one_line_error, run
+from tests.mesh_files import ascii_ply_mesh
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -34,21 +35,10 @@ def _write_ply_mesh(obj: Path, ply: Path) -> Path:
     for line in obj.read_text().splitlines():
         parts = line.split()
         if parts and parts[0] == "v":
-            vertices.append(" ".join(parts[1:4]))
+            vertices.append([float(p) for p in parts[1:4]])
         elif parts and parts[0] == "f":
-            faces.append("3 " + " ".join(str(int(p.split("/")[0]) - 1) for p in parts[1:4]))
-    header = [
-        "ply",
-        "format ascii 1.0",
-        f"element vertex {len(vertices)}",
-        "property double x",
-        "property double y",
-        "property double z",
-        f"element face {len(faces)}",
-        "property list uchar int vertex_indices",
-        "end_header",
-    ]
-    ply.write_text("\n".join(header + vertices + faces) + "\n")
+            faces.append([int(p.split("/")[0]) - 1 for p in parts[1:4]])
+    ply.write_text(ascii_ply_mesh(vertices, faces))
     return ply
 
 

@@ -25,6 +25,7 @@ from hypothesis import strategies as st
 
 from processing.errors import OperationCancelled, ScanReadError
 from processing.models import DesignModel, PointCloudNotMeshError, load_design_model
+from tests.mesh_files import ascii_ply_mesh
 from tests.processing.test_models import write_test_ifc
 
 REPO = Path(__file__).resolve().parents[2]
@@ -42,20 +43,7 @@ BOX_FACES = np.array(
 
 
 def ply_ascii(vertices=BOX_VERTICES, faces=BOX_FACES, index_type="int") -> str:
-    lines = [
-        "ply",
-        "format ascii 1.0",
-        f"element vertex {len(vertices)}",
-        "property double x",
-        "property double y",
-        "property double z",
-        f"element face {len(faces)}",
-        f"property list uchar {index_type} vertex_indices",
-        "end_header",
-    ]
-    lines += [" ".join(repr(float(c)) for c in v) for v in vertices]
-    lines += [" ".join(str(int(i)) for i in [len(f), *f]) for f in faces]
-    return "\n".join(lines) + "\n"
+    return ascii_ply_mesh(vertices, faces, index_type)
 
 
 def ply_binary(vertices=BOX_VERTICES, faces=BOX_FACES) -> bytes:

@@ -26,6 +26,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from processing.cloud import PointCloud
 from processing.errors import BuildScanError, InvalidParameterError, ProjectError, ScanReadError
 from processing.io import write_scan
 from processing.parallel import (
@@ -170,6 +171,42 @@ def test_a_tile_whose_array_disagrees_with_the_index_is_named(pristine, tmp_path
     _write_index(path, meta)
     with pytest.raises(ScanReadError, match=f"tile '{other}'.*shape"):
         TileStore(path).read_tile(other)
+
+
+def test_a_lost_chunk_of_coordinates_or_point_ids_is_named_not_read_as_zeros(pristine, tmp_path):
+    # Zarr reads a missing chunk as the fill value: lost coordinates would become points at
+    # the origin and lost ids would scramble the untiled order, without a word.
+    for array in ("points", "point_id"):
+        path = _copy(pristine, tmp_path)
+        tile_id = TileStore(path).tile_ids[0]
+        chunks = sorted(
+            p for p in (path / "tiles" / tile_id / array / "c").rglob("*") if p.is_file()
+        )
+        chunks[0].unlink()
+        with pytest.raises(
+            ScanReadError, match=f"tile '{tile_id}'.*'{array}' has 1 of 1 chunks missing"
+        ):
+            TileStore(path).read_arrays(tile_id, with_ids=True)
+
+
+def test_a_flipped_bit_in_a_chunk_is_refused_not_decoded_to_other_coordinates(pristine, tmp_path):
+    path = _copy(pristine, tmp_path)
+    tile_id = TileStore(path).tile_ids[0]
+    chunk = next(p for p in (path / "tiles" / tile_id / "points" / "c").rglob("*") if p.is_file())
+    content = bytearray(chunk.read_bytes())
+    content[len(content) // 2] ^= 0x10
+    chunk.write_bytes(bytes(content))
+    with pytest.raises(
+        ScanReadError, match=f"tile '{tile_id}'.*'points' cannot be decoded.*checksum"
+    ):
+        TileStore(path).read_tile(tile_id)
+
+
+def test_a_chunk_that_equals_the_fill_value_is_still_written_for_coordinates(tmp_path):
+    cloud = PointCloud(np.zeros((5, 3)))  # every coordinate is the fill value
+    store = store_from_cloud(cloud, tmp_path / "zeros.zarr", 10.0)
+    points, _, ids = store.read_arrays(store.tile_ids[0], with_ids=True)
+    assert np.array_equal(points, np.zeros((5, 3))) and sorted(ids) == list(range(5))
 
 
 # A JSON value of any kind, including the numbers JSON readers trip on.

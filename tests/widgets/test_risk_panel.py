@@ -11,6 +11,7 @@ from PySide6.QtCore import Qt
 from PySide6.QtWidgets import QFileDialog
 
 from app.state import DISTANCE_FIELD, DISTANCE_MODE, RISK_BAND_FIELD, RISK_BANDS_MODE
+from tests.mesh_files import ascii_ply_mesh
 from tests.widgets.conftest import wait_idle
 from widgets.viewport import HIGHLIGHT_COLOUR, Viewport
 
@@ -27,21 +28,7 @@ def site():
 def write_ply_mesh(model, path) -> None:
     """The model as an ASCII PLY mesh in global coordinates (float64, so nothing rounds)."""
     vertices = np.asarray(model.vertices) + np.asarray(model.shift)
-    triangles = np.asarray(model.triangles)
-    lines = [
-        "ply",
-        "format ascii 1.0",
-        f"element vertex {len(vertices)}",
-        "property double x",
-        "property double y",
-        "property double z",
-        f"element face {len(triangles)}",
-        "property list uchar int vertex_indices",
-        "end_header",
-    ]
-    lines += [f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
-    lines += [f"3 {a} {b} {c}" for a, b, c in triangles]
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text(ascii_ply_mesh(vertices, np.asarray(model.triangles)))
 
 
 @pytest.fixture
