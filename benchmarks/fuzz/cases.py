@@ -303,11 +303,12 @@ def readers(ctx: Context, count: int, rng: random.Random) -> list[Case]:
                 )
             elif kind == "nonfinite" and name == "scan.e57":
                 # E57 pages carry checksums, so the value goes in through pye57, which
-                # refuses NaN and inf: the most extreme finite values stand in for them.
+                # refuses NaN and inf (and raises IndexError writing +-1e300): the largest
+                # values it writes stand in for them.
                 from benchmarks.fuzz.seeds import write_e57
 
                 points, intensity = (a.copy() for a in ctx.seeds.scan_arrays)
-                index, value = r.randrange(len(points)), r.choice([1e300, -1e300, 3e38])
+                index, value = r.randrange(len(points)), r.choice([3e38, -3e38, 1e30])
                 points[index, r.randrange(3)] = value
                 write_e57(folder / target, points, intensity)
                 (folder / "target.txt").write_text(target, encoding="utf-8")
