@@ -1102,9 +1102,9 @@ def _store_mutations() -> list[tuple[str, Callable[[Path, random.Random], str | 
         return sorted(p for p in (folder / "tiles").iterdir() if p.is_dir())
 
     def read_arrays(folder: Path) -> set[str]:
-        """The arrays a run reads: coordinates, point ids and the fields the index lists."""
-        attrs = json.loads((folder / "zarr.json").read_text(encoding="utf-8"))["attributes"]
-        return {"points", "point_id", *attrs.get("fields", {})}
+        """The arrays every run reads: the coordinates (a registration from a sample reads
+        neither point ids nor fields)."""
+        return {"points"}
 
     def array_of(chunk: Path, folder: Path) -> str:
         parts = chunk.relative_to(folder).parts  # tiles/TILE/ARRAY/c/...
@@ -1125,7 +1125,7 @@ def _store_mutations() -> list[tuple[str, Callable[[Path, random.Random], str | 
     def delete_chunk(folder: Path, r) -> str:
         # Zarr reads a missing chunk of a field as zeros (it may legitimately be absent);
         # coordinates and point ids are written whole, so a lost chunk of theirs is refused.
-        chunk = r.choice(chunk_files(folder, {"points", "point_id"}))
+        chunk = r.choice(chunk_files(folder, read_arrays(folder)))
         chunk.unlink()
         return f"{chunk.relative_to(folder)} deleted"
 

@@ -346,6 +346,29 @@ def _class_weight_tensor(params: TrainParams, split: _Split, n_classes: int):
     return torch.tensor(weights, dtype=torch.float32)
 
 
+def _check_batch_norm_sizes(network, params: TrainParams) -> None:
+    """Refuse a batch whose deepest RandLA-Net level holds one point in all.
+
+    Batch normalisation in training needs two values per channel; a batch of
+    ``batch`` crops decimated down to one point each at the deepest level has
+    ``batch`` of them, and torch would fail inside the first step.
+    """
+    if params.architecture != "randlanet":
+        return
+    from processing.semantic.randlanet import level_sizes
+
+    config = network.config
+    deepest = level_sizes(params.crop_points, len(config["encoder_widths"]), config["decimation"])[
+        -1
+    ]
+    if deepest * params.batch < 2:
+        raise InvalidParameterError(
+            f"A batch of {params.batch} crop(s) of {params.crop_points} points leaves "
+            f"{deepest * params.batch} point at RandLA-Net's deepest level; batch "
+            "normalisation needs at least 2: use a batch of 2 or more, or larger crops."
+        )
+
+
 def train_model(
     clouds: Sequence[PointCloud],
     params: TrainParams | None = None,
@@ -452,6 +475,7 @@ def train_model(
     if initial is not None:
         _check_compatible(initial, config_network, table, params)
         config_network.load_state_dict(initial.network.state_dict())
+    _check_batch_norm_sizes(config_network, params)
     device = torch.device(params.device)
     network = config_network.to(device)
     weights = _class_weight_tensor(params, train, n_classes)

@@ -251,3 +251,15 @@ def _accept_or_refuse(choice, value):
     assert np.isfinite(kept)
     if name == "threads":
         assert 1 <= kept <= (os.cpu_count() or 1)
+
+
+def test_a_batch_that_leaves_one_point_at_randlanets_deepest_level_is_refused(capsys, inputs):
+    # 256 points decimated four times by 4 leave one point per crop: batch normalisation in
+    # training needs two, and torch would fail inside the first step (exit 1).
+    out = inputs["folder"] / "one_point.pt"
+    code, _out, err = run(
+        capsys, "train", inputs["scan"], "--model", "randlanet", "--labels", "truth",
+        "--epochs", "1", "--crops-per-epoch", "1", "--batch", "1", "--crop", "256", "--out", out,
+    )  # fmt: skip
+    assert_one_line_error(code, err, "deepest level", "batch of 2 or more")
+    assert not out.exists()
