@@ -1,7 +1,8 @@
 """BuildScan entry point: ``python main.py [FILE ...]`` or ``python main.py COMMAND ...``.
 
-Without a command it opens the window (on the files given); the subcommands
-(``info``, ``preprocess``, ``planes``, ``compare``) run headless. See
+Without a command it opens the window (on the files given: scans, a tile store
+folder, a ``.copc.laz`` file, which the last two stream by level of detail); the
+subcommands (``info``, ``preprocess``, ``planes``, ``compare``) run headless. See
 :mod:`app.cli`. Installed, the same entry point is the ``buildscan`` command.
 """
 
@@ -11,7 +12,8 @@ import sys
 
 
 def open_window(paths: list[str]) -> int:
-    """Open the window on ``paths``; the only place the command line reaches Qt."""
+    """Open the window on ``paths`` (files or tile store folders); the only place the
+    command line reaches Qt."""
     from app.gui import run_gui
 
     return int(run_gui(paths) or 0)

@@ -76,6 +76,9 @@ def close_on_termination(window, app: QApplication) -> QTimer:
 def run_gui(paths: list[str]) -> int:
     """Show the main window, open ``paths`` (or the sample scan) and run the event loop.
 
+    A path may be a scan, a tile store folder or a COPC file: the window's opener
+    routes the last two to the tiled view (streamed, nothing read whole).
+
     Returns the application's exit code.
     """
     from app.main_window import MainWindow

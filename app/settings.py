@@ -185,6 +185,16 @@ class AppSettings:
     def set_large_file_points(self, points: int) -> None:
         self._qsettings.setValue("tiles/large_file_points", int(points))
 
+    def lod_cache_bytes(self, default: int = 1 << 30) -> int:
+        """Memory the streamed level-of-detail view may keep of read nodes (default 1 GiB)."""
+        try:
+            return max(int(self._qsettings.value("tiles/lod_cache_bytes", default)), 0)
+        except (TypeError, ValueError):
+            return default
+
+    def set_lod_cache_bytes(self, n_bytes: int) -> None:
+        self._qsettings.setValue("tiles/lod_cache_bytes", int(n_bytes))
+
     def cluster(self) -> dict:
         """Where tiled work runs: ``{"mode": "local"|"scheduler", "workers", "scheduler", "tile_size"}``."""
         text = self._qsettings.value("tiles/cluster", "{}")

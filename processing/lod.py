@@ -59,6 +59,47 @@ _INDEX_MASK = np.uint64((1 << _INDEX_BITS) - 1)
 MOVING_BUDGET = 2_000_000
 #: Points drawn once it stops: what software OpenGL (Xvfb/llvmpipe) draws in about a second.
 STILL_BUDGET = 6_000_000
+#: The budgets above suit a GPU. Software OpenGL (Xvfb + llvmpipe on the 2-core test
+#: machine, shared with other jobs) draws a frame of N points in 1600x1000 in about
+#: 85 ms + 0.7 us x N: 25 ms of clearing and VTK's fixed work, 50-65 ms for Qt to
+#: show the frame (the QOpenGLWidget's blit and window composition), then the points:
+#: 0.1M 120-190 ms, 0.5M 250 ms, 1M 460 ms, 2M 1.2 s, 4M 2.3-3.1 s, 6M 2.7-4.6 s for
+#: VTK's render alone (docs/level-of-detail.md). A view that must keep every frame
+#: under these times sizes its budgets from frames it measures (:func:`frame_budget`)
+#: instead of using the fixed ones. Both stay under the 100 ms a GUI thread may pause:
+#: a drag renders frame after frame, and the first frame of a refined set also uploads
+#: it (about 1.5x a steady frame), so software GL leaves no room for a bigger still set.
+MOVING_FRAME_S = 0.07
+STILL_FRAME_S = 0.06
+#: Fewest points an adaptive budget draws (a picture, however slow the renderer).
+MIN_FRAME_BUDGET = 50_000
+
+
+def frame_budget(
+    points_drawn: int,
+    seconds: float,
+    target_s: float,
+    *,
+    fixed_s: float = 0.0,
+    previous: int | None = None,
+    low: int = MIN_FRAME_BUDGET,
+    high: int = STILL_BUDGET,
+) -> int:
+    """Points to draw so a frame takes about ``target_s``, from one measured frame.
+
+    A frame of ``points_drawn`` points took ``seconds``, of which ``fixed_s`` (an empty
+    frame's time) does not depend on the points; the rest is taken as proportional
+    to them. The answer moves at most by a factor of 2 from ``previous`` (one slow
+    frame, a busy machine, must not halve the picture at once), within ``low`` ..
+    ``high``; without a usable measurement it is ``previous`` (else ``high``).
+    """
+    per_points = float(seconds) - float(fixed_s)
+    if points_drawn <= 0 or not per_points > 0:
+        return int(previous if previous is not None else high)
+    budget = points_drawn * (float(target_s) - float(fixed_s)) / per_points
+    if previous is not None:
+        budget = min(max(budget, previous / 2.0), previous * 2.0)
+    return int(min(max(budget, low), high))
 
 
 @dataclass(frozen=True)

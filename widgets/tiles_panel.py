@@ -10,6 +10,7 @@ from __future__ import annotations
 from PySide6.QtCore import QRectF, QSize, Qt, Signal
 from PySide6.QtGui import QColor, QPainter, QPen
 from PySide6.QtWidgets import (
+    QComboBox,
     QFormLayout,
     QGroupBox,
     QHBoxLayout,
@@ -152,6 +153,11 @@ class TilesPanel(QWidget):
     settings_requested = Signal()
     view_toggled = Signal(bool)
     budgets_changed = Signal(int, int)  # points while moving, points at rest
+    open_requested = Signal()  # open a store folder
+    import_streamed_requested = Signal()  # import the COPC file on screen into a store
+    cache_changed = Signal(int)  # node cache budget, bytes
+    class_toggled = Signal(int, bool)  # class code, shown
+    colour_by_changed = Signal(str)  # a field of the view, "" for height
 
     def __init__(self, parent: QWidget | None = None) -> None:
         super().__init__(parent)
@@ -166,17 +172,52 @@ class TilesPanel(QWidget):
         self.spin_moving = QSpinBox(objectName="spin_lod_moving")
         self.spin_still = QSpinBox(objectName="spin_lod_still")
         for spin, tip in (
-            (self.spin_moving, "Most points drawn while the camera moves (default ~2M)."),
-            (self.spin_still, "Most points drawn once the camera stops."),
+            (
+                self.spin_moving,
+                "Most points drawn while the camera moves (default ~2M); fewer when the "
+                "renderer is slow, so every frame stays short.",
+            ),
+            (
+                self.spin_still,
+                "Most points drawn once the camera stops; fewer when the renderer is slow.",
+            ),
         ):
             spin.setRange(10, 100_000)
             spin.setSingleStep(100)
             spin.setSuffix(" k points")
             spin.setToolTip(tip)
             spin.valueChanged.connect(self._on_budget_edited)
+        self.spin_cache = QSpinBox(objectName="spin_lod_cache")
+        self.spin_cache.setRange(64, 1_048_576)
+        self.spin_cache.setSingleStep(256)
+        self.spin_cache.setSuffix(" MB")
+        self.spin_cache.setToolTip(
+            "Memory the view keeps of the nodes it has read (default 1024 MB); the least "
+            "recently used go first."
+        )
+        self.spin_cache.valueChanged.connect(lambda mb: self.cache_changed.emit(int(mb) * 2**20))
+        self.combo_colour = QComboBox(objectName="combo_tiled_colour")
+        self.combo_colour.setToolTip("Colour the view by height or by a field of its points.")
+        self.combo_colour.currentIndexChanged.connect(self._on_colour_chosen)
+        self.list_classes = QListWidget(objectName="list_tiled_classes")
+        self.list_classes.setMaximumHeight(110)
+        self.list_classes.setToolTip("Untick a class to hide its points in the view.")
+        self.list_classes.setVisible(False)
+        self.list_classes.itemChanged.connect(self._on_class_item_changed)
 
         self.button_import = QPushButton("Import as tiled…", objectName="button_tiled_import")
         self.button_import.setToolTip("Build a tiled store of a scan (streaming) and view it.")
+        self.button_open = QPushButton("Open tiled…", objectName="button_tiled_open")
+        self.button_open.setToolTip("View a tile store folder (streamed by level of detail).")
+        self.button_open.clicked.connect(self.open_requested)
+        self.button_import_streamed = QPushButton(
+            "Import into a store", objectName="button_import_streamed"
+        )
+        self.button_import_streamed.setToolTip(
+            "Import the COPC file on screen into a tile store, to process it tile by tile."
+        )
+        self.button_import_streamed.setVisible(False)
+        self.button_import_streamed.clicked.connect(self.import_streamed_requested)
         self.button_distance = QPushButton(
             "Distance map (tiled)", objectName="button_tiled_distance"
         )
@@ -231,11 +272,16 @@ class TilesPanel(QWidget):
         view_form.addRow(self.label_project)
         view_form.addRow("While moving", self.spin_moving)
         view_form.addRow("At rest", self.spin_still)
+        view_form.addRow("Node cache", self.spin_cache)
+        view_form.addRow("Colour by", self.combo_colour)
         view_form.addRow(self.label_drawn)
+        view_form.addRow(self.button_import_streamed)
+        view_form.addRow(self.list_classes)
         jobs_box = QGroupBox("Tiled operations")
         jobs = QVBoxLayout(jobs_box)
         row = QHBoxLayout()
         row.addWidget(self.button_import)
+        row.addWidget(self.button_open)
         row.addWidget(self.button_settings)
         jobs.addLayout(row)
         row = QHBoxLayout()
@@ -313,6 +359,64 @@ class TilesPanel(QWidget):
     def _on_budget_edited(self, _value: int) -> None:
         self.budgets_changed.emit(*self.budgets())
 
+    def set_cache_bytes(self, n_bytes: int) -> None:
+        self.spin_cache.blockSignals(True)
+        self.spin_cache.setValue(max(int(n_bytes) // 2**20, self.spin_cache.minimum()))
+        self.spin_cache.blockSignals(False)
+
+    def set_colour_fields(self, names: list[str], current: str = "") -> None:
+        """The fields the view can be coloured by (height first); ``current`` is chosen."""
+        self.combo_colour.blockSignals(True)
+        self.combo_colour.clear()
+        self.combo_colour.addItem("Height z", "")
+        for name in names:
+            self.combo_colour.addItem(name, name)
+        index = self.combo_colour.findData(current)
+        self.combo_colour.setCurrentIndex(max(index, 0))
+        self.combo_colour.blockSignals(False)
+
+    def colour_field(self) -> str:
+        return str(self.combo_colour.currentData() or "")
+
+    def _on_colour_chosen(self, _index: int) -> None:
+        self.colour_by_changed.emit(self.colour_field())
+
+    def set_streamed_file(self, streamed: bool) -> None:
+        """A file streamed without a store (COPC) is on screen: offer its import; the tiled
+        operations need a store."""
+        self.button_import_streamed.setVisible(streamed)
+        if streamed:
+            for button in self._store_buttons():
+                button.setEnabled(False)
+
+    def _store_buttons(self) -> list[QPushButton]:
+        return [
+            self.button_distance,
+            self.button_outliers,
+            self.button_classify,
+            self.button_denoise,
+            self.button_export,
+        ]
+
+    def set_classes(self, classes: list[tuple[int, str, tuple[int, int, int]]]) -> None:
+        """The classes of the classified view, ticked (shown); empty hides the list."""
+        self.list_classes.blockSignals(True)
+        self.list_classes.clear()
+        for code, name, rgb in classes:
+            item = QListWidgetItem(name)
+            item.setData(Qt.ItemDataRole.UserRole, int(code))
+            item.setFlags(item.flags() | Qt.ItemFlag.ItemIsUserCheckable)
+            item.setCheckState(Qt.CheckState.Checked)
+            item.setForeground(QColor(*rgb))
+            self.list_classes.addItem(item)
+        self.list_classes.blockSignals(False)
+        self.list_classes.setVisible(bool(classes))
+
+    def _on_class_item_changed(self, item: QListWidgetItem) -> None:
+        self.class_toggled.emit(
+            int(item.data(Qt.ItemDataRole.UserRole)), item.checkState() == Qt.CheckState.Checked
+        )
+
     # tiles ----------------------------------------------------------------------------
     def set_tiles(self, shape, positions: dict[str, tuple[int, int]]) -> None:
         self.grid.set_tiles(shape, positions)
@@ -354,9 +458,9 @@ class TilesPanel(QWidget):
     def set_running(self, running: bool) -> None:
         self.button_cancel.setEnabled(running)
         self.button_import.setEnabled(not running)
-        has_project = self.list_projects.count() > 0
-        self.button_distance.setEnabled(not running and has_project)
-        self.button_outliers.setEnabled(not running and has_project)
-        self.button_classify.setEnabled(not running and has_project)
-        self.button_denoise.setEnabled(not running and has_project)
-        self.button_export.setEnabled(not running and has_project)
+        self.button_open.setEnabled(not running)
+        has_project = (
+            self.list_projects.count() > 0 and not self.button_import_streamed.isVisibleTo(self)
+        )
+        for button in self._store_buttons():
+            button.setEnabled(not running and has_project)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,7 @@ from PySide6.QtGui import QGuiApplication, QImage, QPixmap
 from PySide6.QtWidgets import QLabel, QSizePolicy, QVBoxLayout, QWidget
 
 from widgets.area_selection import AreaSelector, points_in_screen_rect
+from widgets.cloud_mesh import RGB_ARRAY, VALUES_ARRAY, cloud_polydata, colour_mode
 from widgets.colouring import class_rgb, visible_class_mask
 
 LOG = logging.getLogger(__name__)
@@ -27,6 +29,9 @@ OFFSCREEN_PLATFORMS = {"offscreen", "minimal"}
 BACKGROUND_BOTTOM = "#1f2329"
 BACKGROUND_TOP = "#4a5260"
 PREVIEW_KEY = "preview"
+#: Colour of clouds drawn without colours (RGB 0..1) and of points without a value.
+PLAIN_COLOUR = (0xD9 / 255.0, 0xD9 / 255.0, 0xD9 / 255.0)
+NAN_COLOUR = "#808080"
 #: Key of the point subset drawn on top of everything by :meth:`Viewport.highlight`.
 HIGHLIGHT_KEY = "highlight"
 HIGHLIGHT_COLOUR = (255, 40, 220)
@@ -52,6 +57,17 @@ WHEEL_REST_MS = 250
 def _matrix(vtk_matrix) -> np.ndarray:
     """A vtkMatrix4x4 as a (4, 4) numpy array."""
     return np.array([[vtk_matrix.GetElement(i, j) for j in range(4)] for i in range(4)])
+
+
+def _value_range(values: np.ndarray) -> tuple[float, float]:
+    """The finite range of ``values`` as a colour map's limits (0..1 when there is none)."""
+    values = np.asarray(values)
+    mask = np.isfinite(values)
+    finite = values if mask.all() else values[mask]
+    if not len(finite):
+        return 0.0, 1.0
+    lo, hi = float(finite.min()), float(finite.max())
+    return (lo, hi) if hi > lo else (lo, lo + 1.0)
 
 
 def _render_window(plotter):
@@ -125,6 +141,7 @@ class Viewport(QWidget):
         super().__init__(parent)
         self.setObjectName("viewport")
         self._closed = False
+        self.last_frame: tuple[int, float] | None = None  # (points, seconds) of the last render
         self._entries: dict[object, dict] = {}
         self._meshes: dict[object, dict] = {}
         self._overlay = None  # the renderer of on-top overlays, made when first needed
@@ -234,12 +251,12 @@ class Viewport(QWidget):
         """Show (or replace) cloud ``key`` coloured by ``rgb`` (N, 3 uint8) or ``scalars`` (N,).
 
         With neither, points are drawn in light grey. ``reset_camera`` defaults to
-        true for the first cloud ever shown.
+        true for the first cloud ever shown. The mesh is built here, on the GUI
+        thread; for millions of points build it on a worker with
+        :func:`widgets.cloud_mesh.cloud_polydata` and call :meth:`show_prepared`.
         """
         if self._closed:
             return
-        import pyvista
-
         points = np.asarray(points)
         entry = self._entries.get(key)
         mode = "rgb" if rgb is not None else ("scalars" if scalars is not None else "plain")
@@ -251,52 +268,175 @@ class Viewport(QWidget):
             and entry["mode"] == mode == "rgb"
             and entry["n_points"] == len(points)
         ):
-            entry["mesh"].point_data["rgb"] = np.ascontiguousarray(rgb, dtype=np.uint8)
-            entry["mesh"].Modified()
+            self.set_scalars(key, rgb=rgb)
             self.set_visible(key, visible)
-            self.request_render()
             return
-        if entry is not None:
+        mesh = cloud_polydata(points, rgb=rgb, scalars=scalars)
+        self.show_prepared(
+            key,
+            mesh,
+            scalar_title=scalar_title,
+            cmap=cmap,
+            clim=clim,
+            visible=visible,
+            reset_camera=reset_camera,
+            point_size=point_size,
+        )
+        self._entries[key]["points_ref"] = points
+
+    def show_prepared(
+        self,
+        key,
+        mesh,
+        *,
+        scalar_title: str = "",
+        cmap: str = "viridis",
+        clim: tuple[float, float] | None = None,
+        visible: bool = True,
+        reset_camera: bool | None = False,
+        point_size: float | None = None,
+    ) -> None:
+        """Show (or replace) cloud ``key`` from a mesh built by :func:`cloud_polydata`.
+
+        The mesh's point array ``"rgb"`` (drawn as is) or ``"values"`` (through
+        ``cmap`` over ``clim``, default the values' range) decides the colouring;
+        with neither the points are light grey. Only an actor is made here: no
+        array is copied or scanned (but for a missing ``clim``), so a mesh built on
+        a worker costs the GUI thread a few milliseconds whatever its size; VTK
+        uploads it to the GPU in the next render. ``reset_camera`` None: frame the
+        view if this is the first cloud ever shown (as :meth:`show_cloud` does).
+        """
+        if self._closed:
+            return
+        if reset_camera is None:
+            reset_camera = not self._has_shown and mesh.n_points > 0
+        if key in self._entries:
             self._remove_actor(key)
-        mesh = pyvista.PolyData(np.ascontiguousarray(points, dtype=np.float32))
-        kwargs = {
-            "style": "points",
-            "point_size": point_size or self._drawn_point_size(),
-            "render_points_as_spheres": False,
-            "show_scalar_bar": False,
-            "lighting": False,
-            "reset_camera": False,
-            "pickable": False,
-            "render": False,
-        }
-        if mode == "rgb":
-            mesh.point_data["rgb"] = np.ascontiguousarray(rgb, dtype=np.uint8)
-            actor = self.plotter.add_mesh(mesh, scalars="rgb", rgb=True, **kwargs)
-        elif mode == "scalars":
-            values = np.asarray(scalars, dtype=np.float32)
-            mesh.point_data["values"] = values
-            actor = self.plotter.add_mesh(
-                mesh, scalars="values", cmap=cmap, clim=clim, nan_color="#808080", **kwargs
-            )
-        else:
-            actor = self.plotter.add_mesh(mesh, color="#d9d9d9", **kwargs)
-        actor.SetVisibility(bool(visible))
+        mode = colour_mode(mesh)
+        actor = self._cloud_actor(mesh, point_size or self._drawn_point_size())
         self._entries[key] = {
             "actor": actor,
             "mesh": mesh,
-            "mode": mode,
-            "points_ref": points,
-            "n_points": len(points),
+            "mode": "plain",
+            "lut": None,
+            "clim": None,
+            "points_ref": None,
+            "n_points": int(mesh.n_points),
             "visible": bool(visible),
             "title": scalar_title,
             "fixed_size": point_size is not None,
         }
+        self._colour_actor(key, mode, cmap=cmap, clim=clim)
+        actor.SetVisibility(bool(visible))
+        self.plotter.add_actor(actor, reset_camera=False, pickable=False, render=False)
         if self._bar_key == key:
             self.set_scalar_bar(key)
-        if reset_camera or (reset_camera is None and not self._has_shown and len(points)):
+        if reset_camera:
             self._has_shown = True
             self.reset_camera(render=False)
         self.request_render()
+
+    def set_scalars(
+        self,
+        key,
+        *,
+        scalars: np.ndarray | None = None,
+        rgb: np.ndarray | None = None,
+        cmap: str | None = None,
+        clim: tuple[float, float] | None = None,
+        title: str | None = None,
+    ) -> None:
+        """Recolour cloud ``key`` in place: no new mesh, no new actor, no geometry rebuilt.
+
+        ``rgb`` ((N, 3) uint8) or ``scalars`` ((N,)) replace the colour array of the
+        drawn points (N: :meth:`n_points_shown`); ``cmap``, ``clim`` and ``title``
+        change the colour map, its range and the colour bar's title of a scalar
+        colouring (``clim`` None with new ``scalars``: their range). Nothing happens
+        for an unknown key.
+        """
+        entry = self._entries.get(key)
+        if self._closed or entry is None:
+            return
+        mesh, n = entry["mesh"], entry["n_points"]
+        mode = entry["mode"]
+        if n == 0:
+            rgb = scalars = None  # an empty cloud keeps no colour arrays
+        if rgb is not None:
+            colours = np.ascontiguousarray(rgb, dtype=np.uint8).reshape(-1, 3)
+            if len(colours) != n:
+                raise ValueError(f"Cloud {key!r} has {n:,} points, got {len(colours):,} colours.")
+            mesh.point_data[RGB_ARRAY] = colours
+            if VALUES_ARRAY in mesh.point_data:
+                mesh.point_data.remove(VALUES_ARRAY)
+            mode = "rgb"
+        elif scalars is not None:
+            values = np.ascontiguousarray(scalars, dtype=np.float32).reshape(-1)
+            if len(values) != n:
+                raise ValueError(f"Cloud {key!r} has {n:,} points, got {len(values):,} values.")
+            mesh.point_data[VALUES_ARRAY] = values
+            if RGB_ARRAY in mesh.point_data:
+                mesh.point_data.remove(RGB_ARRAY)
+            mode = "scalars"
+            if clim is None:
+                clim = _value_range(values)
+        if title is not None:
+            entry["title"] = title
+        self._colour_actor(key, mode, cmap=cmap, clim=clim)
+        mesh.Modified()
+        if self._bar_key == key:
+            self.set_scalar_bar(key)
+        self.request_render()
+
+    def _cloud_actor(self, mesh, point_size: float):
+        """A pyvista actor drawing ``mesh`` as flat, unlit points (no array is touched)."""
+        import pyvista
+
+        mapper = pyvista.DataSetMapper()
+        # VTK's own setter: pyvista's ``dataset`` property would scan the active
+        # scalars for a default range (80 ms for 10M colours).
+        mapper.SetInputData(mesh)
+        mapper.SetScalarModeToUsePointFieldData()
+        mapper.SetInterpolateScalarsBeforeMapping(True)
+        actor = pyvista.Actor(mapper=mapper)
+        prop = actor.GetProperty()
+        prop.SetRepresentationToPoints()
+        prop.SetPointSize(float(point_size))
+        prop.SetRenderPointsAsSpheres(False)
+        prop.SetLighting(False)
+        actor.SetPickable(False)
+        return actor
+
+    def _colour_actor(self, key, mode: str, *, cmap: str | None, clim) -> None:
+        """Point the actor of ``key`` at its colour array (``mode``), with its colour map."""
+        import pyvista
+
+        entry = self._entries[key]
+        mapper = entry["actor"].mapper
+        entry["mode"] = mode
+        if mode == "rgb":
+            mapper.SelectColorArray(RGB_ARRAY)
+            mapper.SetColorModeToDirectScalars()
+            mapper.ScalarVisibilityOn()
+        elif mode == "scalars":
+            lut = entry["lut"]
+            if lut is None or (cmap is not None and cmap != entry["cmap"]):
+                lut = pyvista.LookupTable(cmap=cmap or "viridis")
+                lut.nan_color = NAN_COLOUR
+                entry["lut"], entry["cmap"] = lut, cmap or "viridis"
+                mapper.SetLookupTable(lut)
+            if clim is None:
+                clim = entry["clim"] or _value_range(entry["mesh"].point_data[VALUES_ARRAY])
+            lo, hi = (float(v) for v in clim)
+            entry["clim"] = (lo, hi)
+            lut.SetTableRange(lo, hi)
+            mapper.SetScalarRange(lo, hi)
+            mapper.SetUseLookupTableScalarRange(False)
+            mapper.SelectColorArray(VALUES_ARRAY)
+            mapper.SetColorModeToMapScalars()
+            mapper.ScalarVisibilityOn()
+        else:
+            mapper.ScalarVisibilityOff()
+            entry["actor"].GetProperty().SetColor(*PLAIN_COLOUR)
 
     def show_classes(
         self,
@@ -903,16 +1043,25 @@ class Viewport(QWidget):
             self._render_timer.start()
 
     def render_now(self) -> None:
-        """Render synchronously; no-op after :meth:`close`."""
+        """Render synchronously; no-op after :meth:`close`.
+
+        :attr:`last_frame` then holds ``(points drawn, seconds)`` of this render, what a
+        level-of-detail view sizes its budgets from (processing/lodstream/budget.py).
+        """
         if self._closed:
             return
         self._render_timer.stop()
+        started = time.perf_counter()
         if self._image_view is not None:
             self._render_offscreen()
         else:
             window = _render_window(self.plotter)
-            if window is not None and self._interactor.isVisible():
-                window.Render()
+            if window is None or not self._interactor.isVisible():
+                self.rendered.emit()
+                return
+            window.Render()
+        drawn = sum(e["n_points"] for e in self._entries.values() if e["visible"])
+        self.last_frame = (int(drawn), time.perf_counter() - started)
         self.rendered.emit()
 
     def _render_offscreen(self) -> None:

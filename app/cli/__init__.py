@@ -65,7 +65,7 @@ from app.cli.scan_commands import (
 )
 from app.cli.scenes_command import add_scenes_parser
 from app.cli.semantic_command import add_semantic_parser
-from app.cli.tiles_command import add_import_parser, add_tiled_options
+from app.cli.tiles_command import add_import_parser, add_tiled_options, add_tiles_parser
 from app.parameters import SegmentSettings
 from processing.building import BuildingParams
 from processing.fields import (
@@ -318,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_denoise_parser(commands, common)
     add_quality_parser(commands, common)
     add_import_parser(commands, common)
+    add_tiles_parser(commands, common)
     add_scenes_parser(commands, common)
     add_semantic_parser(commands, common)
     add_monitoring_parsers(commands, common)

@@ -18,6 +18,7 @@ COMMANDS = (
     "classify",
     "train",
     "import",
+    "tiles",
     "changes",
     "progress",
     "generate-epochs",

@@ -123,6 +123,84 @@ def add_import_parser(commands, common: argparse.ArgumentParser) -> None:
     parser.set_defaults(run=run_import, summary=summarise_import)
 
 
+def add_tiles_parser(commands, common: argparse.ArgumentParser) -> None:
+    """``tiles lod STORE``: check or rebuild a tile store's level of detail."""
+    parser = commands.add_parser(
+        "tiles",
+        help="maintain a tile store (its level of detail)",
+        description="Maintenance of a tile store made by 'import'.",
+    )
+    actions = parser.add_subparsers(dest="tiles_action", metavar="ACTION", required=True)
+    lod = actions.add_parser(
+        "lod",
+        parents=[common],
+        help="check the store's level of detail and rebuild it if missing or damaged",
+        description="A store keeps every tile in level-of-detail order with the levels in its "
+        "index, so the window streams it without holding it. Stores written before that, or "
+        "with a damaged index entry, are rewritten tile by tile (each tile swapped in whole).",
+    )
+    lod.add_argument("store", metavar="STORE", help="the tile store folder")
+    what = lod.add_mutually_exclusive_group()
+    what.add_argument(
+        "--check",
+        action="store_true",
+        help="only check: exit 2 with the problem if the level of detail is missing or damaged",
+    )
+    what.add_argument(
+        "--force", action="store_true", help="rebuild even if the level of detail is usable"
+    )
+    lod.set_defaults(run=run_tiles_lod, summary=summarise_tiles_lod)
+
+
+def run_tiles_lod(args: argparse.Namespace) -> dict[str, Any]:
+    import numpy as np
+
+    from processing.errors import ProjectError
+    from processing.tiled.store import TileStore
+    from processing.tiled.store_lod import StoreLodSource, lod_problem, rebuild_lod
+
+    if not Path(args.store).is_dir():
+        raise UsageError(f"{args.store} is not a tile store folder.")
+    started = time.perf_counter()
+    store = TileStore.open(args.store)
+    problem = lod_problem(store)
+    if args.check and problem is not None:
+        raise ProjectError(problem)
+    rebuilt = not args.check and (problem is not None or args.force)
+    if rebuilt:
+        store = rebuild_lod(store)
+    source = StoreLodSource(store)
+    # Each tile's level 0 is a root: nodes per root = levels per tile.
+    roots = source.nodes.parent == -1
+    per_tile = np.bincount(np.cumsum(roots) - 1) if roots.size else np.zeros(0, np.int64)
+    return {
+        "store": str(store.path),
+        "points": store.n_points,
+        "tiles": len(store.tiles),
+        "nodes": len(source.nodes),
+        "levels": {
+            "min": int(per_tile.min()) if per_tile.size else 0,
+            "max": int(per_tile.max()) if per_tile.size else 0,
+        },
+        "problem": problem,
+        "rebuilt": rebuilt,
+        "seconds": time.perf_counter() - started,
+    }
+
+
+def summarise_tiles_lod(result: dict[str, Any]) -> str:
+    state = (
+        f"rebuilt ({result['problem'] or 'forced'})"
+        if result["rebuilt"]
+        else "usable, nothing to do"
+    )
+    return (
+        f"{result['store']}: level of detail {state}; {result['points']:,} points in "
+        f"{result['tiles']} tiles, {result['levels']['min']}-{result['levels']['max']} "
+        f"levels a tile ({result['seconds']:.2f} s)"
+    )
+
+
 def _check_store_target(path: str) -> Path:
     from processing.atomic import check_output_path
     from processing.errors import ScanWriteError
@@ -279,6 +357,10 @@ def write_store(store, out: str) -> Path:
     from processing.tiled.store import export_las
 
     target = Path(out)
+    if target.name.lower().endswith(".copc.laz"):
+        from processing.io.copc import write_copc
+
+        return write_copc(store, target)  # streamed tile by tile too
     if target.suffix.lower() in (".las", ".laz"):
         return export_las(store, target)
     from processing.io import write_scan

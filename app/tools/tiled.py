@@ -3,30 +3,35 @@ run operations tile by tile on Dask with a per-tile progress grid.
 
 Opening a LAS/LAZ/E57 file above the size limit (AppSettings.large_file_points, 20M
 points by default; the count comes from the header, nothing is loaded) asks whether
-to import it as a tiled project. The store is built on a worker (streaming), then a
-level-of-detail structure of all its points; the view draws at most the moving
-budget (~2M points) while the camera moves and refines when it rests. Tiled jobs
-start a Dask cluster (local workers, or the scheduler named in the settings) on first
-use and keep it until the window closes; the status bar then shows it.
+to import it as a tiled project. The store is built on a worker (streaming) with its
+own level of detail, which :class:`widgets.stream_view.StreamView` streams: the nodes
+the camera needs are read on a worker under a memory budget, at most the moving
+budget (~2M points) is drawn while the camera moves, and the view refines when it
+rests. A store folder (``python main.py STORE_DIR``) and a COPC file open the same
+way. Tiled jobs start a Dask cluster (local workers, or the scheduler named in the
+settings) on first use and keep it until the window closes; the status bar then
+shows it.
 """
 
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QCoreApplication, QEvent, QObject, Signal
+from PySide6.QtCore import QCoreApplication, QEvent, QObject, QTimer, Signal
 from PySide6.QtWidgets import QFileDialog, QLabel, QMessageBox
 
 from app.tools.base import Tool
 from app.tools.host import MODEL_PATH_KEY
+from processing.classes import default_class_colour
 from processing.errors import BuildScanError
 from processing.fields import DISTANCE_FIELD
 from processing.progress import report, sub_progress
 from processing.tiled.events import PASS_STARTED, TILE_DONE, TileEvent
 from widgets.cluster_settings import ClusterSettingsDialog
-from widgets.lod_view import LodView
+from widgets.stream_view import StreamView, class_lookup
 from widgets.tiles_panel import DONE, FAILED, RUNNING, WAITING, TilesPanel
 
 #: Files whose header gives the point count without reading the points.
@@ -66,6 +71,128 @@ def class_rgb(codes: np.ndarray, table) -> np.ndarray:
     for code, colour in table.colours.items():
         lookup[int(code)] = colour
     return lookup[np.clip(np.asarray(codes, dtype=np.int64), 0, len(lookup) - 1)]
+
+
+#: Stores up to this many points may be viewed without their own LOD by building one in
+#: memory (12 bytes a point and a 4-byte index: ~0.8 GB at 50M); bigger ones get a sample.
+IN_MEMORY_POINTS = 50_000_000
+#: Points of the sample a store too big for memory is viewed by when it has no usable LOD.
+SAMPLE_POINTS = 10_000_000
+#: Points of the coarse sample that fixes a distance map's colour range.
+COLOUR_SAMPLE = 200_000
+#: :func:`ask_lod_fallback` answers.
+REBUILD, WITHOUT_LOD = "rebuild", "without"
+
+
+@dataclass(frozen=True, eq=False)
+class StoreView:
+    """What a view of a project draws: a node source, how it was made, and its in-memory LOD.
+
+    ``mode``: ``"stream"`` (the store's own LOD), ``"memory"`` (a LOD built in memory:
+    ``lod`` maps store fields to its points), ``"sample"`` (a LOD of a sample: no
+    per-point colouring) or ``"copc"`` (a COPC file); ``note`` says why a store is not
+    streamed from its own LOD.
+    """
+
+    source: object
+    mode: str
+    lod: object = None
+    note: str = ""
+
+
+def is_store_dir(path) -> bool:
+    """Whether ``path`` is a tile store folder (a Zarr group with the store's index)."""
+    path = Path(path)
+    return path.is_dir() and (path / "zarr.json").is_file() and (path / "tiles").is_dir()
+
+
+def _close_source(source) -> None:
+    with contextlib.suppress(Exception):
+        source.close()
+
+
+def memory_view(store, *, progress=None, cancel=None, preview=None) -> StoreView:
+    """A view of ``store`` without its own LOD (worker thread): a LOD built in memory of
+    every point when it fits (:data:`IN_MEMORY_POINTS`), else of an even sample."""
+    from processing.lod import build_lod, build_store_lod, preview_points
+    from processing.lodstream.memory import source_from_lod
+
+    if store.n_points <= IN_MEMORY_POINTS:
+        lod = build_store_lod(store, progress=progress, cancel=cancel, preview=preview)
+        source = source_from_lod(lod, name=store.name, shift=np.asarray(store.shift))
+        return StoreView(source, "memory", lod)
+    report(progress, 0.0, f"Reading a {SAMPLE_POINTS:,}-point sample of {store.name}")
+    sample = store.sample(SAMPLE_POINTS, rng=0, fields=[])
+    points = np.asarray(sample.points, dtype=np.float32)
+    if preview is not None:
+        preview(preview_points(points))
+    lod = build_lod(points, rng=0, progress=sub_progress(progress, 0.6, 1.0), cancel=cancel)
+    return StoreView(source_from_lod(lod, name=store.name, shift=np.asarray(store.shift)), "sample")
+
+
+def viewable_store(store, *, progress=None, cancel=None, preview=None) -> StoreView:
+    """The view of a store just written (worker thread): its own LOD, or one in memory."""
+    from processing.tiled.store_lod import StoreLodSource, lod_problem
+
+    problem = lod_problem(store)
+    if problem is None:
+        return StoreView(StoreLodSource(store), "stream")
+    view = memory_view(store, progress=progress, cancel=cancel, preview=preview)
+    return replace(view, note=problem)
+
+
+def field_source(points_store, derived, view: StoreView, field_name: str):
+    """A source with the view's nodes whose ``field_name`` comes from ``derived`` (a store
+    with the same tiles and points, e.g. a distance map's output); None for a sample view.
+    Runs on a worker thread."""
+    if view.mode == "stream":
+        from processing.tiled.store_lod import StoreLodSource
+
+        return StoreLodSource(points_store, fields_from=derived)
+    if view.mode == "memory":
+        from processing.lodstream.memory import source_from_lod
+
+        values = view.lod.store_field(derived, field_name)
+        return source_from_lod(
+            view.lod, {field_name: values}, name=derived.name, shift=np.asarray(derived.shift)
+        )
+    return None
+
+
+def coarse_values(source, field_name: str, n: int = COLOUR_SAMPLE) -> np.ndarray:
+    """``field_name`` of a coarse, uniform sample of ``source`` (about ``n`` points)."""
+    from processing.lodstream.cache import merge
+    from processing.lodstream.select import select_nodes
+
+    selection = select_nodes(source.nodes, None, n)
+    requests = [(node, 0, count) for node, count in selection.requests]
+    return merge(source.read(requests, [field_name]), [field_name]).fields[field_name]
+
+
+def ask_lod_fallback(parent, store, problem: str) -> str | None:
+    """Ask what to do with a store whose LOD cannot be used: :data:`REBUILD`,
+    :data:`WITHOUT_LOD` or None (cancel)."""
+    big = store.n_points > IN_MEMORY_POINTS
+    box = QMessageBox(parent)
+    box.setIcon(QMessageBox.Icon.Warning)
+    box.setWindowTitle("Tiled project without a usable level of detail")
+    box.setText(f"The level of detail of {store.name} cannot be used: {problem}")
+    box.setInformativeText(
+        "Rebuild it (the tiles are rewritten in level-of-detail order, once; then the "
+        "project streams), or view the project without it ("
+        + (
+            f"a {SAMPLE_POINTS:,}-point sample, as it has {store.n_points:,} points)."
+            if big
+            else f"all {store.n_points:,} points are read into memory)."
+        )
+    )
+    rebuild = box.addButton("Rebuild the LOD", QMessageBox.ButtonRole.AcceptRole)
+    without = box.addButton("View without it", QMessageBox.ButtonRole.ActionRole)
+    box.addButton(QMessageBox.StandardButton.Cancel)
+    box.setDefaultButton(rebuild)
+    box.exec()
+    clicked = box.clickedButton()
+    return REBUILD if clicked is rebuild else WITHOUT_LOD if clicked is without else None
 
 
 def store_dir_for(path: Path) -> Path:
@@ -120,9 +247,12 @@ class TiledTool(Tool):
     starts, and its news (tile events, a started cluster, a preview) comes back
     through :class:`TileEvents`, its result through the worker's ``returned``.
 
-    ``store`` is the open :class:`processing.tiled.store.TileStore` (or None), ``lod`` its
-    level of detail, ``view`` the :class:`widgets.lod_view.LodView` drawing it and
-    ``cluster`` the running :class:`processing.tiled.parallel.TileCluster` (or None).
+    ``store`` is the open :class:`processing.tiled.store.TileStore` (or None: a COPC
+    file, ``copc_path``, is on screen), ``source`` the node source the
+    :class:`widgets.stream_view.StreamView` ``view`` draws, ``view_mode`` how it was
+    made (see :class:`StoreView`; ``lod`` is the in-memory level of detail of a store
+    viewed without its own) and ``cluster`` the running
+    :class:`processing.tiled.parallel.TileCluster` (or None).
     """
 
     imported = Signal(str)  # store folder
@@ -139,8 +269,18 @@ class TiledTool(Tool):
         self.panel = TilesPanel()
         self.dock = self.add_dock("Tiles", "dock_tiled", self.panel, tab_with=tab_with)
         self.store = None
+        self.copc_path: Path | None = None
+        self.source = None
         self.lod = None
-        self.view: LodView | None = None
+        self.view_mode: str | None = None
+        self.points_store = None  # the store whose LOD the view reads its points from
+        self.class_field: str | None = None
+        self.class_table = None
+        self.hidden_classes: set[int] = set()
+        #: How a computed field is coloured when chosen again (title, cmap, clim, absolute).
+        self.field_styles: dict[str, dict] = {}
+        self.view: StreamView | None = None
+        self.store_view: StoreView | None = None
         self.cluster = None
         self.cluster_info = None
         self.distance_result = None
@@ -157,6 +297,12 @@ class TiledTool(Tool):
         host.add_status_widget(self.label_cluster)
         p = self.panel
         p.import_requested.connect(self.import_dialog)
+        p.open_requested.connect(self.open_store_dialog)
+        p.import_streamed_requested.connect(self.import_streamed_file)
+        p.cache_changed.connect(self._on_cache_changed)
+        p.class_toggled.connect(self.set_class_visible)
+        p.colour_by_changed.connect(self.colour_by)
+        p.set_cache_bytes(host.settings.lod_cache_bytes())
         p.distance_requested.connect(self.run_distance)
         p.outliers_requested.connect(self.run_outliers)
         p.classify_requested.connect(self.run_classify)
@@ -166,11 +312,30 @@ class TiledTool(Tool):
         p.settings_requested.connect(self.open_settings)
         p.view_toggled.connect(self._on_view_toggled)
         p.budgets_changed.connect(self._on_budgets_changed)
-        # Opening a file asks here first: a big scan may become a tiled project instead.
-        host.intercept_large_files(self.offer_tiled_import)
+        # Opening a file asks here first: a store folder, a COPC file or a big scan
+        # becomes a tiled view instead of a layer.
+        host.intercept_large_files(self.take_over_open)
         host.closing.connect(self.shutdown)
 
     # opening ----------------------------------------------------------------------
+    def take_over_open(self, path) -> bool:
+        """The window's opener asks here first (File ▸ Open, the command line, a drop).
+
+        A tile store folder opens as a tiled project, a COPC file streams directly,
+        and a file above the size limit may be imported as tiles. Returns True when
+        the path was taken over (the controller then does not read it as a layer).
+        """
+        path = Path(path)
+        if path.is_dir() and is_store_dir(path):
+            self.open_store(path)
+            return True
+        if path.is_file() and path.suffix.lower() == ".laz":
+            from processing.io.copc import is_copc
+
+            if is_copc(path):
+                return self.open_copc(path)
+        return self.offer_tiled_import(path)
+
     def offer_tiled_import(self, path) -> bool:
         """For a file above the size limit, ask to import it as a tiled project.
 
@@ -207,9 +372,19 @@ class TiledTool(Tool):
         if paths:
             self.import_files(paths)
 
+    def open_store_dialog(self) -> None:
+        folder = QFileDialog.getExistingDirectory(
+            self.host.dialog_parent, "Open tiled project", self.host.settings.last_folder()
+        )
+        if folder:
+            self.open_store(folder)
+
     def import_files(self, paths, store_dir=None):
-        """Import ``paths`` into a new store (default beside the first file), then view it."""
-        from processing.lod import build_store_lod
+        """Import ``paths`` into a new store (default beside the first file), then view it.
+
+        The import writes the store's own level of detail, so the view streams it;
+        nothing but the nodes on screen is read.
+        """
         from processing.tiled.store import ImportParams, import_scans
 
         if self.busy():
@@ -227,15 +402,15 @@ class TiledTool(Tool):
 
         def job(*, progress=None, cancel=None):
             imported = import_scans(
-                paths, store_dir, params, progress=sub_progress(progress, 0.0, 0.7), cancel=cancel
+                paths, store_dir, params, progress=sub_progress(progress, 0.0, 0.8), cancel=cancel
             )
-            lod = build_store_lod(
+            view = viewable_store(
                 imported.store,
-                progress=sub_progress(progress, 0.7, 1.0),
+                progress=sub_progress(progress, 0.8, 1.0),
                 cancel=cancel,
                 preview=preview,
             )
-            return imported, lod
+            return imported, view
 
         self._job = self.run(
             f"Importing {paths[0].name} (tiled)",
@@ -247,27 +422,122 @@ class TiledTool(Tool):
         return self._job
 
     def open_store(self, store_dir):
-        """View an existing store (built by the CLI's ``import`` or an earlier session)."""
-        from processing.lod import build_store_lod
-        from processing.tiled.store import TileStore
+        """View an existing store (built by the CLI's ``import`` or an earlier session).
 
+        With its level of detail the store streams at once. Without one (a store
+        written before stores had one) or with a damaged one, the user chooses:
+        rebuild it (a job, tile by tile) or view without it (in memory when it fits,
+        else a sample).
+        """
+        from processing.tiled.store import TileStore
+        from processing.tiled.store_lod import StoreLodSource, lod_problem
+
+        if self.busy():
+            return None
+
+        def job(*, progress=None, cancel=None):
+            store = TileStore.open(store_dir)
+            problem = lod_problem(store)
+            if problem is not None:
+                return store, None, problem
+            return store, StoreView(StoreLodSource(store), "stream"), None
+
+        self._job = self.run(
+            f"Opening tiled project {Path(store_dir).name}",
+            job,
+            returned=lambda outcome: self._on_store_opened(*outcome),
+            context=f"Opening the tiled project {store_dir}",
+        )
+        return self._job
+
+    def _on_store_opened(self, store, view, problem) -> None:
+        if self._shut_down:
+            return
+        if view is not None:
+            self._show_store(store, view)
+            self.host.settings.set_last_folder(store.path.parent)
+            self.show_status(
+                f"Opened {store.name}: {store.n_points:,} points, streamed from its level "
+                "of detail.",
+                6000,
+            )
+            return
+        self.panel.set_drawn(f"The level of detail of {store.name} cannot be used: {problem}")
+        # After the opening job has ended (its 'finished' follows this), so the choice
+        # can start the next job.
+        QTimer.singleShot(0, lambda: self._choose_lod_fallback(store, problem))
+
+    def _choose_lod_fallback(self, store, problem: str) -> None:
+        if self._shut_down:
+            return
+        choice = ask_lod_fallback(self.host.dialog_parent, store, problem)
+        if choice == REBUILD:
+            self.rebuild_lod(store)
+        elif choice == WITHOUT_LOD:
+            self.view_without_lod(store, problem)
+        else:
+            self.show_status(f"{store.name} not opened: its level of detail {problem}", 8000)
+
+    def rebuild_lod(self, store):
+        """Rewrite the store's tiles in level-of-detail order (a job), then view it."""
+        from processing.tiled.store_lod import StoreLodSource, rebuild_lod
+
+        if self.busy():
+            return None
+
+        def job(*, progress=None, cancel=None):
+            rebuilt = rebuild_lod(store, progress=progress, cancel=cancel)
+            return rebuilt, StoreView(StoreLodSource(rebuilt), "stream")
+
+        self._job = self.run(
+            f"Rebuilding the level of detail of {store.name}",
+            job,
+            returned=lambda outcome: self._show_store(*outcome),
+            context=f"Rebuilding the level of detail of the tiled project {store.path}",
+        )
+        return self._job
+
+    def view_without_lod(self, store, problem: str = ""):
+        """View ``store`` without its own LOD: one built in memory, or a sample when too big."""
         if self.busy():
             return None
         preview = self.events.preview_ready.emit
 
         def job(*, progress=None, cancel=None):
-            store = TileStore.open(store_dir)
-            lod = build_store_lod(store, progress=progress, cancel=cancel, preview=preview)
-            return store, lod
+            view = memory_view(store, progress=progress, cancel=cancel, preview=preview)
+            return store, replace(view, note=problem)
 
         self._job = self.run(
-            f"Opening tiled project {Path(store_dir).name}",
+            f"Viewing {store.name} without its level of detail",
             job,
             returned=lambda outcome: self._show_store(*outcome),
-            context=f"Opening the tiled project {store_dir}",
+            context=f"Viewing the tiled project {store.path}",
         )
         self._drop_preview_unless_shown(self._job)
         return self._job
+
+    def open_copc(self, path) -> bool:
+        """Stream a COPC file directly (no import); True when it is on its way to the view.
+
+        A COPC file whose hierarchy cannot be used is said so and left to the
+        ordinary reader (False): it is still a valid LAZ file.
+        """
+        from processing.errors import ScanReadError
+        from processing.io.copc import CopcSource
+
+        path = Path(path)
+        try:
+            source = CopcSource(path)
+        except ScanReadError as error:
+            self.show_status(
+                f"{path.name} cannot be streamed as COPC ({error.problem}) — "
+                "reading it as an ordinary LAZ file instead.",
+                10_000,
+            )
+            return False
+        self.host.settings.set_last_folder(path.parent)
+        self._show_store(None, StoreView(source, "copc"), copc=path)
+        return True
 
     def _drop_preview_unless_shown(self, worker) -> None:
         # A cancelled or failed import leaves no half picture behind.
@@ -275,7 +545,7 @@ class TiledTool(Tool):
             signal.connect(lambda *_: self.viewport.remove(PREVIEW_KEY))
 
     def _on_preview(self, points) -> None:
-        """A strided subset drawn at once, replaced by the LOD view when it is built."""
+        """A strided subset drawn at once, replaced by the view when it is built."""
         if self._shut_down or self.viewport.is_closed:
             return
         first = not self.state.layers and self.view is None
@@ -288,58 +558,116 @@ class TiledTool(Tool):
         )
 
     def _on_imported(self, outcome) -> None:
-        imported, lod = outcome
+        imported, view = outcome
         self.show_status(
             f"Imported {imported.n_points:,} points into {imported.n_tiles} tiles "
             f"({imported.seconds:.1f} s).",
             8000,
         )
-        self._show_store(imported.store, lod)
+        self._show_store(imported.store, view)
         self.imported.emit(str(imported.store.path))
 
-    def _show_store(self, store, lod) -> None:
+    def _show_store(self, store, view: StoreView, *, copc: Path | None = None) -> None:
+        """Draw ``view.source`` in a new :class:`StreamView` (replacing the last one)."""
         if self._shut_down:
+            _close_source(view.source)
             return
         first_view = not self.state.layers and self.view is None
-        if self.view is not None:
-            self.view.close()
+        self._close_view()
         self.viewport.remove(PREVIEW_KEY)
-        self.store, self.lod = store, lod
+        source = view.source
+        self.store, self.points_store, self.copc_path = store, store, copc
+        self.store_view = view
+        self.source, self.lod, self.view_mode = source, view.lod, view.mode
         self.distance_result = None
+        self.class_field, self.class_table = None, None
+        self.hidden_classes = set()
+        self.field_styles = {}
+        self.panel.set_classes([])
         session = self.state.shift
-        offset = None if session is None else np.asarray(store.shift) - session
+        offset = None if session is None else np.asarray(source.shift) - session
         moving, still = self.panel.budgets()
-        self.view = LodView(
+        self.view = StreamView(
             self.viewport,
-            lod,
+            source,
             LOD_KEY,
+            cache_bytes=self.host.settings.lod_cache_bytes(),
             moving_budget=moving,
             still_budget=still,
             offset=offset,
+            adaptive=True,
             parent=self,
         )
         self.view.drawn.connect(self._on_drawn)
-        self.panel.set_project(
-            store.name,
-            f"{store.n_points:,} points in {len(store.tile_ids)} tiles of "
-            f"{store.grid.tile_size:g} m · {store.path}",
-        )
-        self.panel.set_tiles(
-            store.grid.shape, {tid: store.grid.parse(tid) for tid in store.tile_ids}
-        )
+        self.view.failed.connect(self._on_view_failed)
+        self.view.settled.connect(self._on_first_settled)
+        self._announce_view(view, source)
+        # True colour when the points have it (a coloured scan, a COPC): what a
+        # surveyor expects first; height otherwise.
+        first = "rgb" if "rgb" in source.fields else ""
+        self.panel.set_colour_fields(list(source.fields), first)
+        self.colour_by(first, redraw=False)
         self.view.show(reset_camera=first_view)
         self.show_dock(self.dock)
-        self.view_ready.emit(len(lod))
+
+    def _announce_view(self, view: StoreView, source) -> None:
+        store = self.store
+        how = {
+            "stream": "streamed from its level of detail",
+            "memory": "level of detail built in memory (the store has none usable)",
+            "sample": "a sample (the store has no usable level of detail: rebuild it)",
+            "copc": "streamed from the COPC hierarchy",
+        }[view.mode]
+        if store is not None:
+            text = (
+                f"{store.n_points:,} points in {len(store.tile_ids)} tiles of "
+                f"{store.grid.tile_size:g} m · {how} · {store.path}"
+            )
+            self.panel.set_tiles(
+                store.grid.shape, {tid: store.grid.parse(tid) for tid in store.tile_ids}
+            )
+        else:
+            text = f"{source.n_points:,} points · {how} · {source.path}"
+            self.panel.set_tiles((1, 1), {})
+        self.panel.set_project(source.name if store is None else store.name, text)
+        self.panel.set_streamed_file(store is None)
+        if view.note:
+            self.show_status(f"{source.name}: no usable level of detail ({view.note}).", 10_000)
+
+    def _on_first_settled(self) -> None:
+        view = self.view
+        if view is None:
+            return
+        with contextlib.suppress(RuntimeError, TypeError):
+            view.settled.disconnect(self._on_first_settled)
+        self.view_ready.emit(view.n_points)
+
+    def _on_view_failed(self, message: str) -> None:
+        self.panel.set_drawn(f"Some of the view could not be read: {message}")
+        self.show_status(message, 10_000)
 
     def _on_drawn(self, drawn: int, total: int) -> None:
-        level = ""
-        if self.view is not None and self.view.fine is not None and self.view.fine.level >= 0:
-            level = f" (level ≈ {self.view.fine.level:.1f} of {self.lod.n_levels - 1})"
-        self.panel.set_drawn(f"{drawn:,} of {total:,} points drawn{level}")
+        view = self.view
+        depth = ""
+        if view is not None and view.fine is not None and view.fine.depth >= 0:
+            depth = f" (depth ≈ {view.fine.depth:.1f})"
+        self.panel.set_drawn(f"{drawn:,} of {total:,} points drawn{depth}")
+        self.host.show_scene_summary("tiled", self.scene_summary(drawn, total))
+
+    def scene_summary(self, drawn: int, total: int) -> str:
+        """The status readout of what is on screen: the project's points and those drawn."""
         if self.store is not None:
-            self.host.show_scene_summary(
-                "tiled", f"Tiled {self.store.name}: {self.store.n_points:,} pts · {drawn:,} drawn"
-            )
+            return f"Tiled {self.store.name}: {total:,} pts · {drawn:,} drawn"
+        name = self.source.name if self.source is not None else ""
+        return f"COPC {name}: {total:,} pts · {drawn:,} drawn"
+
+    def _close_view(self) -> None:
+        if self.view is not None:
+            self.view.close()  # closes its source on its worker
+            self.view = None
+            self.host.show_scene_summary("tiled", None)
+            if self.class_field is not None:
+                self.viewport.show_legend(None)
 
     def _on_view_toggled(self, shown: bool) -> None:
         if self.view is not None:
@@ -348,6 +676,18 @@ class TiledTool(Tool):
     def _on_budgets_changed(self, moving: int, still: int) -> None:
         if self.view is not None:
             self.view.set_budgets(moving, still)
+
+    def _on_cache_changed(self, n_bytes: int) -> None:
+        self.host.settings.set_lod_cache_bytes(n_bytes)
+        if self.view is not None:
+            self.view.set_cache_budget(n_bytes)
+
+    def import_streamed_file(self):
+        """Import the COPC file on screen into a store (to process it tile by tile)."""
+        if self.copc_path is None:
+            self.show_status("Open a COPC file first.", 4000)
+            return None
+        return self.import_files([self.copc_path])
 
     # cluster ----------------------------------------------------------------------
     def cluster_spec(self):
@@ -435,7 +775,7 @@ class TiledTool(Tool):
         except BuildScanError as error:
             self.report_error(context, error)
             return None
-        store, lod = self.store, self.lod
+        store, points_store, view = self.store, self.points_store, self.store_view
         start_cluster, on_tile = self._cluster_job(), self.events.tile_event.emit
         out = store.path.with_name(f"{store.path.name}_distance")
         self.host.import_open3d_here()
@@ -466,8 +806,12 @@ class TiledTool(Tool):
                 cancel=cancel,
             )
             report(progress, 0.95, "Colouring the view by distance")
-            values = lod.store_field(result.store, DISTANCE_FIELD, cancel=cancel)
-            return result, values, objects
+            try:
+                source = field_source(points_store, result.store, view, DISTANCE_FIELD)
+                sample = None if source is None else coarse_values(source, DISTANCE_FIELD)
+            except BuildScanError as error:  # e.g. a failed tile is missing from the output
+                source, sample = None, str(error)
+            return result, source, sample, objects
 
         return self._run_tiled(
             f"Tiled distance map of {store.name}",
@@ -476,8 +820,10 @@ class TiledTool(Tool):
             context,
         )
 
-    def _on_distance(self, store, result, values, objects=None) -> None:
+    def _on_distance(self, store, result, source, sample, objects=None) -> None:
         if store is not self.store or self.view is None:
+            if source is not None:
+                _close_source(source)
             return
         self.distance_result = result
         self.risk_objects = objects
@@ -496,17 +842,27 @@ class TiledTool(Tool):
             else:
                 self.panel.set_tile_status(tile_id, DONE)
         summary = result.summary
-        finite = np.abs(values[np.isfinite(values)])
-        _, danger = self.state.risk_thresholds()
-        top = max(float(np.percentile(finite, 99)) if len(finite) else 0.0, 1.5 * danger)
-        signed = bool(result.signed)
-        self.view.set_values(
-            values if signed else np.abs(values),
-            title="Signed dist. (m)" if signed else "Distance (m)",
-            cmap=self.state.params("risk").cmap,
-            clim=(-top, top) if signed else (0.0, top),
-        )
-        self.viewport.set_scalar_bar(self.view.fine_key)
+        if source is not None:
+            finite = np.abs(sample[np.isfinite(sample)])
+            _, danger = self.state.risk_thresholds()
+            top = max(float(np.percentile(finite, 99)) if len(finite) else 0.0, 1.5 * danger)
+            signed = bool(result.signed)
+            self.view.set_source(source)
+            self.field_styles[DISTANCE_FIELD] = {
+                "title": "Signed dist. (m)" if signed else "Distance (m)",
+                "cmap": self.state.params("risk").cmap,
+                "clim": (-top, top) if signed else (0.0, top),
+                "absolute": not signed,
+            }
+            self.panel.set_colour_fields(list(source.fields), DISTANCE_FIELD)
+            self.colour_by(DISTANCE_FIELD)
+        elif sample is not None:
+            self.panel.set_drawn(f"The view cannot show the distances: {sample}")
+        else:
+            self.panel.set_drawn(
+                "The view is a sample of the project: rebuild its level of detail to see "
+                "the distances in colour."
+            )
         failed = f", {len(result.failed)} tile(s) failed" if result.failed else ""
         median = summary.get("median")
         self.show_status(
@@ -523,7 +879,6 @@ class TiledTool(Tool):
         Uses the Preprocess panel's k and α; the cleaned store is written beside the
         project (``NAME_sor``) and becomes the viewed project.
         """
-        from processing.lod import build_store_lod
         from processing.tiled.parallel import preprocess_store
 
         if self.store is None:
@@ -556,10 +911,10 @@ class TiledTool(Tool):
                 on_tile=on_tile,
                 cancel=cancel,
             )
-            lod = build_store_lod(
+            view = viewable_store(
                 result.store, progress=sub_progress(progress, 0.8, 1.0), cancel=cancel
             )
-            return result, lod
+            return result, view
 
         return self._run_tiled(
             f"Tiled outlier removal of {store.name}",
@@ -591,7 +946,7 @@ class TiledTool(Tool):
         except BuildScanError as error:
             self.report_error(context, error)
             return None
-        store, lod = self.store, self.lod
+        store, points_store, view = self.store, self.points_store, self.store_view
         out = store.path.with_name(f"{store.path.name}_classified")
         start_cluster, on_tile = self._cluster_job(), self.events.tile_event.emit
         self.panel.reset_tiles(RUNNING)
@@ -610,22 +965,35 @@ class TiledTool(Tool):
                 cancel=cancel,
             )
             report(progress, 0.92, "Colouring the view by class")
-            codes = lod.store_field(result.store, result.field, cancel=cancel)
-            return result, class_rgb(codes, model.table)
+            try:
+                return result, field_source(points_store, result.store, view, result.field)
+            except BuildScanError as error:  # e.g. a failed tile is missing from the output
+                return result, str(error)
 
         return self._run_tiled(
             f"Tiled classification of {store.name}",
             job,
-            lambda outcome, s=store: self._on_classified(s, *outcome),
+            lambda outcome, s=store, t=model.table: self._on_classified(s, t, *outcome),
             context,
         )
 
-    def _on_classified(self, source, result, rgb) -> None:
+    def _on_classified(self, source, table, result, classes) -> None:
+        if isinstance(classes, str):
+            self.panel.set_drawn(f"The view cannot show the classes: {classes}")
+            classes = None
         if source is not self.store or self.view is None:
+            if classes is not None:
+                _close_source(classes)
             return
         self._mark_tiles(source, result.failed)
         self.store = result.store
-        self.view.set_colours(rgb)
+        if classes is not None:
+            self.view.set_source(classes)
+            self.class_field, self.class_table = result.field, table
+            self.hidden_classes = set()
+            self.panel.set_colour_fields(list(classes.fields), result.field)
+            self.view.set_class_colours(result.field, class_lookup(table.colours))
+            self._show_class_legend(result)
         self.viewport.set_scalar_bar(None)
         self.panel.set_project(
             result.store.name,
@@ -644,6 +1012,59 @@ class TiledTool(Tool):
             8000,
         )
         self.classified.emit(result)
+
+    def _show_class_legend(self, result) -> None:
+        """The classes in the view's corner and in the panel (a tick shows a class)."""
+        rows = [row for row in result.statistics if row["points"]]
+        rows.sort(key=lambda row: -row["points"])
+        self.viewport.show_legend(
+            [(f"{row['name']} {row['share']:.0%}", tuple(row["colour"])) for row in rows]
+        )
+        self.panel.set_classes(
+            [(int(row["code"]), str(row["name"]), tuple(row["colour"])) for row in rows]
+        )
+
+    def colour_by(self, name: str, *, redraw: bool = True) -> None:
+        """Colour the view by field ``name`` ("" or None: height); a class field (one with
+        class names, or the classification just computed) in class colours."""
+        view = self.view
+        if view is None:
+            return
+        name = name or None
+        self.viewport.show_legend(None)
+        self.panel.set_classes([])
+        if name is None or name not in view.source.fields:
+            view.set_field(None)
+            view.set_scalar_bar(True)
+            return
+        names = view.source.class_names.get(name)
+        if name == self.class_field or names is not None or name == "classification":
+            colours = {c: default_class_colour(c, name) for c in range(256)}
+            if name == self.class_field and self.class_table is not None:
+                colours.update(self.class_table.colours)
+                names = {int(c): self.class_table.names[c] for c in self.class_table.codes}
+            if name != self.class_field:
+                self.hidden_classes = set()
+            self.class_field = name
+            view.set_class_colours(name, class_lookup(colours), hidden=self.hidden_classes)
+            view.set_scalar_bar(False)
+            if names:
+                entries = [(int(c), str(n), tuple(colours[int(c)])) for c, n in names.items()]
+                entries = [e for e in entries if 0 <= e[0] < 256]
+                self.panel.set_classes(entries)
+            return
+        view.set_field(name, **self.field_styles.get(name, {"title": name}))
+        view.set_scalar_bar(name != "rgb")
+
+    def set_class_visible(self, code: int, visible: bool) -> None:
+        """Show or hide class ``code`` of the classified view (the points drawn change)."""
+        if self.view is None or self.class_field is None:
+            return
+        if visible:
+            self.hidden_classes.discard(int(code))
+        else:
+            self.hidden_classes.add(int(code))
+        self.view.set_hidden_classes(self.hidden_classes)
 
     def _semantic_model_path(self) -> Path:
         """The weights chosen in the Semantic tool (the shipped site model until one is)."""
@@ -672,7 +1093,6 @@ class TiledTool(Tool):
         every tile is assigned and its suggested noise clusters are dropped; the
         cleaned store (``NAME_denoised``) becomes the viewed project.
         """
-        from processing.lod import build_store_lod
         from processing.tiled.denoise import denoise_store
 
         if self.store is None:
@@ -707,10 +1127,10 @@ class TiledTool(Tool):
                 on_tile=on_tile,
                 cancel=cancel,
             )
-            lod = build_store_lod(
+            view = viewable_store(
                 result.store, progress=sub_progress(progress, 0.85, 1.0), cancel=cancel
             )
-            return result, lod
+            return result, view
 
         return self._run_tiled(
             f"Tiled denoising of {store.name}",
@@ -719,10 +1139,11 @@ class TiledTool(Tool):
             context,
         )
 
-    def _on_denoised(self, source, result, lod) -> None:
+    def _on_denoised(self, source, result, view) -> None:
         if source is not self.store:
+            _close_source(view.source)
             return
-        self._show_store(result.store, lod)
+        self._show_store(result.store, view)
         self.panel.set_tiles(
             source.grid.shape, {tid: source.grid.parse(tid) for tid in source.tile_ids}
         )
@@ -752,11 +1173,12 @@ class TiledTool(Tool):
         self._job = worker
         return worker
 
-    def _on_outliers(self, source, result, lod) -> None:
+    def _on_outliers(self, source, result, view) -> None:
         if source is not self.store:
+            _close_source(view.source)
             return
         failed = dict(result.failed)
-        self._show_store(result.store, lod)
+        self._show_store(result.store, view)
         # The source's grid: a failed tile is missing from the output, and must show.
         self.panel.set_tiles(
             source.grid.shape, {tid: source.grid.parse(tid) for tid in source.tile_ids}
@@ -828,6 +1250,7 @@ class TiledTool(Tool):
                 QCoreApplication.sendPostedEvents(receiver, QEvent.Type.MetaCall)
         if self.view is not None:
             self.view.close()
+            self.view.wait(10.0)  # its source is closed on its worker, after any read
         if self.cluster is not None:
             with contextlib.suppress(Exception):
                 self.cluster.close()

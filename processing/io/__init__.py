@@ -337,6 +337,10 @@ def write_scan(
         if np.asarray(cloud.fields[label_field]).dtype.kind not in "biu":
             raise ScanWriteError(target, f"field '{label_field}' does not hold integer classes.")
     report(progress, 0.0, f"Writing {target.name}")
+    if target.name.lower().endswith(".copc.laz"):  # the octree layout, not plain LAZ
+        from processing.io.copc_write import write_copc
+
+        return write_copc(cloud, target, label_field=label_field, progress=progress)
     with atomic_output(target, protect=(cloud.source,)) as tmp:
         try:
             _write(fmt, cloud, tmp, target, label_field, progress)

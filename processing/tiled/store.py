@@ -10,6 +10,11 @@ of a store directory (Zarr format 3)::
     DIR/tiles/<id>/point_id       (n,) uint64, order of the point in the input files
     DIR/tiles/<id>/<field>        (n, ...) one array per per-point field
 
+Every tile's rows are stored in level-of-detail order (:mod:`processing.tiled.lod_order`):
+coarse voxel levels first, random priority inside a level, so the first rows of
+a tile are a uniform coarse sample of it. The root attribute ``lod`` holds each
+tile's level offsets (:mod:`processing.tiled.store_lod` reads and checks them).
+
 The root attributes (``format`` "buildscan-tiles") hold the shift, the local
 bounds, the tile grid, the fields with their dtypes, class names, the source
 files and the *spatial index*: every non-empty tile with its point count and
@@ -32,6 +37,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import shutil
@@ -64,17 +70,27 @@ from processing.progress import (
     report,
     sub_progress,
 )
+from processing.tiled.lod_order import (
+    LOD_VERSION,
+    lod_entry,
+    lod_order_of_blocks,
+    tile_lod_order,
+)
 from processing.tiled.tiles import _MAX_TILES_PER_AXIS, MAX_TILE_SIZE, TileGrid, TileId, box_mask
 
 STORE_FORMAT = "buildscan-tiles"
 STORE_VERSION = 1
 POINT_ID = "point_id"
-#: Rows per Zarr chunk inside a tile: ~6 MB of coordinates, a cheap partial rewrite on append.
-_ROWS_PER_CHUNK = 262_144
+#: Rows per Zarr chunk inside a tile: 1.5 MB of coordinates. Small enough that reading
+#: a tile's first LOD levels decodes little, and that a chunk written in LOD order
+#: (gathered from the whole tile) adds little memory.
+_ROWS_PER_CHUNK = 65_536
 #: Arrays of a tile written with every chunk (coordinates, point ids): none may be missing.
 _NEVER_FILL = ("points", POINT_ID)
 #: A store attribute: ``rgb`` holds raw 16-bit LAS colours, divided by 257 on read.
 _RGB16 = "rgb_16bit"
+#: The store attribute holding the tiles' level-of-detail offsets.
+LOD_KEY = "lod"
 
 
 @dataclass(frozen=True)
@@ -620,7 +636,9 @@ class TileStore:
         """A representative random sample for global work (RANSAC planes, registration).
 
         Each tile contributes in proportion to its points (a uniform sample of
-        the whole store); memory is one tile plus the sample.
+        the whole store); memory is one tile plus the sample. The draw goes over
+        each tile's points in input order (``point_id``), so the sample does not
+        depend on how the rows are stored.
         """
         if int(max_points) < 1:
             raise InvalidParameterError(f"A sample needs at least 1 point, got {max_points}.")
@@ -629,8 +647,9 @@ class TileStore:
         fraction = min(1.0, int(max_points) / max(total, 1))
         parts = []
         for tid in self.tile_ids:
-            points, values, _ = self.read_arrays(tid, fields)
-            keep = np.flatnonzero(generator.random(len(points)) < fraction)
+            points, values, ids = self.read_arrays(tid, fields, with_ids=True)
+            by_id = np.argsort(ids, kind="stable")
+            keep = by_id[generator.random(len(points)) < fraction]
             parts.append((points[keep], {k: v[keep] for k, v in values.items()}))
         return self._concat(parts, f"{self.name} sample", fields)
 
@@ -639,35 +658,50 @@ class TileStore:
 # writing
 # --------------------------------------------------------------------------------------
 def _write_tile_arrays(
-    root: Path, tile_id: TileId, columns: dict[str, np.ndarray | Callable], count: int
+    root: Path,
+    tile_id: TileId,
+    columns: dict[str, np.ndarray | Callable[[], np.ndarray]],
+    count: int,
+    *,
+    order: np.ndarray | None = None,
+    folder: str | None = None,
 ) -> None:
     """Create the Zarr group of one tile and fill its arrays.
 
-    ``columns`` maps array name to its data, or to a function ``(start, stop)
-    -> rows`` so that a large tile is copied slice by slice.
+    ``columns`` maps array name to its data, or to a function returning it, so
+    that only one array of a large tile is in memory at a time. ``order``: the
+    rows to write, in this order (gathered one chunk at a time, so no reordered
+    copy is made). ``folder``: the group's directory under ``tiles`` (default
+    the tile id).
     """
     zarr = _zarr()
-    group = zarr.open_group(root / "tiles" / tile_id, mode="w", zarr_format=3)
+    group = zarr.open_group(root / "tiles" / (folder or tile_id), mode="w", zarr_format=3)
     compressors = _compressors()
     for name, data in columns.items():
-        sample = data(0, min(count, 1)) if callable(data) else data
-        tail = tuple(sample.shape[1:])
+        values = data() if callable(data) else data
+        tail = tuple(values.shape[1:])
         # Every chunk of the arrays that are never all fill is written, even one that is:
         # a missing chunk of theirs then always means a lost file (see _column).
         config = {"write_empty_chunks": True} if name in _NEVER_FILL else None
         array = group.create_array(
             name, shape=(count, *tail), chunks=(min(_ROWS_PER_CHUNK, max(count, 1)), *tail),
-            dtype=sample.dtype, compressors=compressors, config=config,
+            dtype=values.dtype, compressors=compressors, config=config,
         )  # fmt: skip
-        if not count:
-            continue
-        if callable(data):
-            step = _ROWS_PER_CHUNK  # one chunk at a time: bounded memory
-            for start in range(0, count, step):
-                stop = min(start + step, count)
-                array[start:stop] = data(start, stop)
+        if name not in _NEVER_FILL and not values.any():
+            pass  # all fill (zeros): zarr would skip every chunk, one call at a time
+        elif order is None:
+            if count:
+                array[:] = values
         else:
-            array[:] = data
+            # np.take into one reused buffer: 3-4x faster than fancy indexing of 2-D rows.
+            # One chunk a call: several at once let zarr hold their encodings together.
+            step = _ROWS_PER_CHUNK
+            rows = np.empty((min(step, count), *tail), dtype=values.dtype)
+            for start in range(0, count, step):
+                chunk = order[start : start + step]
+                np.take(values, chunk, axis=0, out=rows[: len(chunk)])
+                array[start : start + len(chunk)] = rows[: len(chunk)]
+        del values
 
 
 def _staged_reader(path: Path, dtype: np.dtype, tail: tuple[int, ...]) -> Callable:
@@ -690,9 +724,10 @@ class _TileAppender:
     Appending to Zarr arrays piece by piece costs a metadata rewrite and a
     partial-chunk rewrite per call (seconds per million points with many
     tiles); instead the pieces go to one raw staging file per tile and array
-    (plain buffered appends), and :meth:`close` copies each into Zarr in
-    large slices. Memory stays at one slice; disk holds the data twice
-    until then.
+    (plain buffered appends), and :meth:`close` writes each tile into Zarr in
+    its level-of-detail order. Memory: one tile's coordinates, ids and one
+    field at a time (about 60 bytes a point); disk holds the data twice until
+    then.
     """
 
     def __init__(self, root: Path, fields: dict[str, tuple[np.dtype, tuple[int, ...]]]):
@@ -703,6 +738,8 @@ class _TileAppender:
         self.counts: dict[TileId, int] = {}
         self.lo: dict[TileId, np.ndarray] = {}
         self.hi: dict[TileId, np.ndarray] = {}
+        self.lod: dict[TileId, dict] = {}
+        self._scratch = np.empty(0, dtype=np.uint8)
         self.closed = False
 
     def _specs(self) -> dict[str, tuple[np.dtype, tuple[int, ...]]]:
@@ -729,15 +766,44 @@ class _TileAppender:
         self.closed = True
         specs = self._specs()
         for done, (tile_id, count) in enumerate(self.counts.items(), start=1):
-            columns = {}
-            for name, (dtype, tail) in specs.items():
-                columns[name] = _staged_reader(self.staging / f"{tile_id}.{name}", dtype, tail)
-            _write_tile_arrays(self.root, tile_id, columns, count)
-            del columns
+            staged = {name: self.staging / f"{tile_id}.{name}" for name in specs}
+            lod = lod_order_of_blocks(
+                _staged_reader(staged["points"], np.dtype("f8"), (3,)),
+                _staged_reader(staged[POINT_ID], np.dtype("u8"), ()),
+                count,
+                self.lo[tile_id],
+                self.hi[tile_id],
+            )
+            self.lod[tile_id] = lod_entry(lod)
+            # Each array read whole only while it is written (one at a time).
+            columns = {
+                name: functools.partial(self._read_whole, path, *specs[name], count)
+                for name, path in staged.items()
+            }
+            _write_tile_arrays(self.root, tile_id, columns, count, order=lod.order)
+            del columns, lod
             for name in specs:
                 (self.staging / f"{tile_id}.{name}").unlink()
             report(progress, done / max(len(self.counts), 1), f"Writing tile {tile_id}")
+        self._scratch = np.empty(0, dtype=np.uint8)
         shutil.rmtree(self.staging, ignore_errors=True)
+
+    def _read_whole(self, path: Path, dtype: np.dtype, tail: tuple, count: int) -> np.ndarray:
+        """A staged array read into the appender's one scratch buffer.
+
+        One buffer for every array of every tile (the next read overwrites it):
+        a fresh tile-sized allocation per array would fragment the heap, and the
+        resident memory would creep up tile after tile.
+        """
+        shape = (count, *tail)
+        nbytes = int(np.prod(shape)) * np.dtype(dtype).itemsize
+        if self._scratch.nbytes < nbytes:
+            self._scratch = np.empty(nbytes, dtype=np.uint8)
+        values = self._scratch[:nbytes].view(dtype).reshape(shape)
+        with open(path, "rb") as handle:
+            if handle.readinto(memoryview(self._scratch[:nbytes])) != nbytes:
+                raise ScanWriteError(path, "the staged data of a tile is shorter than counted.")
+        return values
 
     def infos(self) -> dict[TileId, TileInfo]:
         self.close()
@@ -746,6 +812,20 @@ class _TileAppender:
             for tid in sorted(self.counts, key=lambda t: tuple(int(v) for v in t.split("_"))[::-1])
             if self.counts[tid]
         }
+
+    def lod_index(self) -> dict:
+        """The ``lod`` attribute of the store (every tile written in LOD order)."""
+        self.close()
+        return lod_index(self.lod)
+
+
+def lod_index(entries: dict[TileId, dict]) -> dict:
+    """The store's ``lod`` attribute: format version, voxel origin and the tiles' entries.
+
+    The voxels are aligned on the local origin, the same for every tile and for
+    every store derived from this one (see :mod:`processing.tiled.lod_order`).
+    """
+    return {"version": LOD_VERSION, "origin": [0.0, 0.0, 0.0], "tiles": dict(entries)}
 
 
 def _write_root(
@@ -759,8 +839,13 @@ def _write_root(
     sources: list[str],
     name: str,
     extra: dict | None = None,
+    lod: dict | None = None,
 ) -> TileStore:
-    """Write the root group with the metadata and spatial index; the store is then readable."""
+    """Write the root group with the metadata and spatial index; the store is then readable.
+
+    ``lod``: the ``lod`` attribute (:func:`lod_index`); None for a store whose
+    tiles are not in LOD order.
+    """
     zarr = _zarr()
     lo = np.min([t.lo for t in tiles.values()], axis=0) if tiles else np.zeros(3)
     hi = np.max([t.hi for t in tiles.values()], axis=0) if tiles else np.zeros(3)
@@ -781,6 +866,8 @@ def _write_root(
         "tiles": {tid: info.to_dict() for tid, info in tiles.items()},
         **(extra or {}),
     }
+    if lod is not None:
+        attrs[LOD_KEY] = {**lod, "tiles": {t: e for t, e in lod["tiles"].items() if t in tiles}}
     group = zarr.open_group(root, mode="a", zarr_format=3)
     group.attrs.update(attrs)
     return TileStore(root)
@@ -864,6 +951,7 @@ def store_from_cloud(
         class_names=cloud.class_names,
         sources=[str(cloud.source)] if cloud.source else [],
         name=cloud.name or store_dir.stem,
+        lod=appender.lod_index(),
     )
 
 
@@ -886,11 +974,18 @@ class StoreWriter:
         return cls(path)
 
     def write_tile(self, tile_id: TileId, cloud: PointCloud, point_id: np.ndarray) -> dict:
-        """Write one tile; returns what :meth:`finish` needs (count, bounds, field specs)."""
+        """Write one tile in LOD order; returns what :meth:`finish` needs (count, bounds,
+        field specs, LOD entry).
+
+        The order depends only on the points and their ids, so a tile that keeps
+        its source tile's points keeps its source's row order.
+        """
         count = len(cloud)
-        columns = {"points": cloud.points, POINT_ID: np.asarray(point_id, dtype=np.uint64)}
-        columns.update(cloud.fields)
-        _write_tile_arrays(self.path, tile_id, columns, count)
+        ids = np.asarray(point_id, dtype=np.uint64)
+        lod = tile_lod_order(cloud.points, ids)
+        columns = {"points": cloud.points, POINT_ID: ids}
+        columns.update({k: np.asarray(v) for k, v in cloud.fields.items()})
+        _write_tile_arrays(self.path, tile_id, columns, count, order=lod.order)
         info = None
         if count:
             lo, hi = cloud.bounds()
@@ -899,9 +994,17 @@ class StoreWriter:
             "info": info,
             "fields": _field_spec(cloud.fields),
             "class_names": cloud.class_names,
+            "lod": lod_entry(lod),
         }
 
     def finish(self, written: dict[TileId, dict], like: TileStore, name: str) -> TileStore:
+        """Write the index of the derived store (``like``: the store it was derived from).
+
+        Tiles of ``like`` stored before LOD order existed (no ``lod`` entry) are
+        in point-id order; their derived tiles are rewritten in that order (a
+        second write of those tiles) and get no LOD entry, so that the two stores
+        stay aligned row for row. Rebuilding the LOD of both aligns them again.
+        """
         tiles = {tid: w["info"] for tid, w in written.items() if w["info"] is not None}
         fields: dict = {}
         class_names: dict = dict(like.class_names)
@@ -911,7 +1014,11 @@ class StoreWriter:
         if not fields:
             fields = {n: (np.dtype(s["dtype"]), tuple(s["shape"])) for n, s in like.fields.items()}
         order = sorted(tiles, key=lambda t: tuple(int(v) for v in t.split("_"))[::-1])
-        return _write_root(
+        # A source tile stored before LOD order existed is in point-id order; its
+        # derived tile is put in the same order, so the two stay aligned row for row.
+        legacy = [t for t in order if t in like.tiles and t not in _lod_tiles(like)]
+        entries = {t: w["lod"] for t, w in written.items() if "lod" in w and t not in legacy}
+        store = _write_root(
             self.path,
             shift=like.shift,
             grid=like.grid,
@@ -920,7 +1027,63 @@ class StoreWriter:
             class_names=class_names,
             sources=like.sources,
             name=name,
+            lod=lod_index(entries) if entries or not legacy else None,
         )
+        for tile_id in legacy:
+            reorder_tile(store, tile_id, lambda _points, ids: np.argsort(ids, kind="stable"))
+        return store
+
+
+def _lod_tiles(store: TileStore) -> dict:
+    """The tiles of ``store`` whose rows are in LOD order, by its index (any entry counts)."""
+    lod = store.meta.get(LOD_KEY)
+    if not isinstance(lod, dict):
+        return {} if lod is None else dict.fromkeys(store.tiles, None)
+    tiles = lod.get("tiles")
+    return tiles if isinstance(tiles, dict) else dict.fromkeys(store.tiles, None)
+
+
+def reorder_tile(
+    store: TileStore,
+    tile_id: TileId,
+    arrange: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> bool:
+    """Rewrite one tile's arrays in a new row order, atomically for the tile.
+
+    ``arrange(points, point_id)`` gives the permutation (raw stored arrays). The
+    new group is written beside the tile and swapped in by two renames; a swap
+    interrupted between them is completed by the next call for that tile.
+    Returns False (nothing written) when the permutation is the identity.
+    Memory: one tile.
+    """
+    tiles = store.path / "tiles"
+    current, fresh, old = tiles / tile_id, tiles / f"{tile_id}.new", tiles / f"{tile_id}.old"
+    if old.exists():
+        if current.exists():
+            shutil.rmtree(old)
+        else:
+            old.rename(current)  # the previous swap stopped half-way: the old tile is whole
+    if fresh.exists():
+        shutil.rmtree(fresh)
+    group = store._tile_group(tile_id)
+    points = store._column(group, tile_id, "points", (3,), "f")
+    ids = store._column(group, tile_id, POINT_ID, (), "iu")
+    order = np.asarray(arrange(points, ids), dtype=np.int64)
+    if np.array_equal(order, np.arange(len(order))):
+        return False
+    columns: dict = {"points": points, POINT_ID: ids}
+    del points, ids
+    for name, spec in store.fields.items():
+        if name in group:
+            tail = tuple(spec["shape"])
+            columns[name] = lambda name=name, tail=tail: store._column(
+                group, tile_id, name, tail, "biuf"
+            )
+    _write_tile_arrays(store.path, tile_id, columns, len(order), order=order, folder=fresh.name)
+    current.rename(old)
+    fresh.rename(current)
+    shutil.rmtree(old, ignore_errors=True)
+    return True
 
 
 # --------------------------------------------------------------------------------------
@@ -1212,6 +1375,7 @@ def import_scans(
         sources=[str(p) for p in files],
         name=files[0].stem if len(files) == 1 else f"{files[0].stem} (+{len(files) - 1})",
         extra={_RGB16: bool(rgb_max > 255)},
+        lod=appender.lod_index(),
     )
     report(progress, 1.0, f"Imported {done:,} points into {len(store.tiles)} tiles")
     return ImportResult(
