@@ -205,9 +205,9 @@ class TilesPanel(QWidget):
         self.list_classes.setVisible(False)
         self.list_classes.itemChanged.connect(self._on_class_item_changed)
 
-        self.button_import = QPushButton("Import as tiled…", objectName="button_tiled_import")
+        self.button_import = QPushButton("Import…", objectName="button_tiled_import")
         self.button_import.setToolTip("Build a tiled store of a scan (streaming) and view it.")
-        self.button_open = QPushButton("Open tiled…", objectName="button_tiled_open")
+        self.button_open = QPushButton("Open store…", objectName="button_tiled_open")
         self.button_open.setToolTip("View a tile store folder (streamed by level of detail).")
         self.button_open.clicked.connect(self.open_requested)
         self.button_import_streamed = QPushButton(

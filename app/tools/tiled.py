@@ -651,7 +651,14 @@ class TiledTool(Tool):
         depth = ""
         if view is not None and view.fine is not None and view.fine.depth >= 0:
             depth = f" (depth ≈ {view.fine.depth:.1f})"
-        self.panel.set_drawn(f"{drawn:,} of {total:,} points drawn{depth}")
+        limits = self.panel.budgets()
+        adapted = ""
+        if view is not None and (view.moving_budget, view.still_budget) != limits:
+            # The renderer is slower than the limits allow: say what the frames hold.
+            adapted = (
+                f"; frames kept short: {view.moving_budget:,} moving, {view.still_budget:,} at rest"
+            )
+        self.panel.set_drawn(f"{drawn:,} of {total:,} points drawn{depth}{adapted}")
         self.host.show_scene_summary("tiled", self.scene_summary(drawn, total))
 
     def scene_summary(self, drawn: int, total: int) -> str:

@@ -55,6 +55,7 @@ from processing.tiled.store import (
     _RGB16,
     LOD_KEY,
     TileStore,
+    _zarr,
     lod_index,
     reorder_tile,
 )
@@ -285,9 +286,10 @@ class StoreLodSource:
         array = handles.get(key)
         if array is None:
             count = owner.tiles[tile_id].count
-            group = owner._tile_group(tile_id)
             try:
-                array = group[name]
+                # The array opened by its own path: opening the tile's group first reads
+                # one more metadata file, which doubled the first picture's reads.
+                array = _zarr().open_array(owner.path / "tiles" / tile_id / name, mode="r")
                 shape = tuple(array.shape)
             except Exception as exc:  # noqa: BLE001 - zarr's errors for damaged metadata
                 raise ScanReadError(
